@@ -1,0 +1,58 @@
+"""Typed errors shared by every part of labstand.
+
+Messages must say what happened and what to do; the attributes keep the facts for programs.
+"""
+
+from __future__ import annotations
+
+
+class LabstandError(Exception):
+    """Base class of every error labstand raises on purpose."""
+
+
+class ConfigError(LabstandError, ValueError):
+    """A configuration value is wrong. Names the file, key, value and what is allowed."""
+
+    def __init__(self, message: str, *, file: str | None = None, key: str | None = None,
+                 value: object = None, allowed: str | None = None) -> None:
+        parts = []
+        if file:
+            parts.append(str(file))
+        if key:
+            parts.append(f"key '{key}'")
+        where = ": ".join(parts)
+        text = f"{where}: {message}" if where else message
+        if value is not None:
+            text += f" (got {value!r})"
+        if allowed:
+            text += f"; allowed: {allowed}"
+        super().__init__(text)
+        self.file, self.key, self.value, self.allowed = file, key, value, allowed
+
+
+class SafetyLimitError(LabstandError):
+    """An output would exceed a safety limit. Raised before anything is energized."""
+
+
+class InstrumentError(LabstandError):
+    """An instrument reported an error or replied with something that cannot be understood."""
+
+    def __init__(self, message: str, *, instrument: str | None = None, command: str | None = None,
+                 reply: object = None) -> None:
+        text = message
+        if instrument:
+            text = f"{instrument}: {text}"
+        if command is not None:
+            text += f" [command {command!r}]"
+        if reply is not None:
+            text += f" [reply {reply!r}]"
+        super().__init__(text)
+        self.instrument, self.command, self.reply = instrument, command, reply
+
+
+class InstrumentTimeout(InstrumentError, TimeoutError):
+    """An instrument did not answer in time."""
+
+
+class DataFormatError(LabstandError, ValueError):
+    """A data file cannot be read: names the file, what was expected and what was found."""
