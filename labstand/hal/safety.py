@@ -1,0 +1,117 @@
+"""The one voltage budget every drive waveform must pass before anything is energized."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from labstand.errors import SafetyLimitError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class BudgetReport:
+    """What a waveform uses of the budget (all at the actuator unless noted).
+
+    Attributes
+    ----------
+    peak_input_V : float
+        max|u| at the amplifier input, V.
+    peak_output_V : float
+        gain·max|u|, V.
+    peak_current_A : float
+        C·gain·max|du/dt|, A (0 if the capacitance is unknown).
+    """
+
+    peak_input_V: float
+    peak_output_V: float
+    peak_current_A: float
+
+
+@dataclass(frozen=True)
+class VoltageBudget:
+    """Limits of the chain source → amplifier → bimorph.
+
+    Parameters
+    ----------
+    gain : float
+        Amplifier gain, V/V.
+    amplifier_output_limit_V : float
+        The amplifier's own output limit, V (750 V for the Trek 50/750).
+    rated_voltage_V : float or None
+        The bimorph's rated voltage, V. The effective output limit is the smaller of the two.
+    input_limit_V : float or None
+        Largest allowed amplifier input, V.
+    capacitance_F : float or None
+        Actuator capacitance, F; with ``current_limit_A`` bounds the capacitive current.
+    current_limit_A : float or None
+        Amplifier output current limit, A.
+    zero_tolerance_V : float
+        How close to 0 V (at the input) the first and last samples must be, V.
+    """
+
+    gain: float
+    amplifier_output_limit_V: float
+    rated_voltage_V: float | None = None
+    input_limit_V: float | None = None
+    capacitance_F: float | None = None
+    current_limit_A: float | None = None
+    zero_tolerance_V: float = 1e-3
+
+    def __post_init__(self) -> None:
+        for name in ("gain", "amplifier_output_limit_V"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+
+    @property
+    def output_limit_V(self) -> float:
+        """The real output limit: the smaller of the amplifier's limit and the bimorph's rating, V."""
+        if self.rated_voltage_V is None:
+            return self.amplifier_output_limit_V
+        return min(self.amplifier_output_limit_V, self.rated_voltage_V)
+
+    def check(self, samples_V: np.ndarray, fs_Hz: float) -> BudgetReport:
+        """Check an amplifier-input waveform; raise SafetyLimitError naming the limit it breaks.
+
+        Parameters
+        ----------
+        samples_V : numpy.ndarray
+            Shape (n,), volts at the amplifier input.
+        fs_Hz : float
+            Sample rate, Hz (for du/dt).
+        """
+        u = np.asarray(samples_V, dtype=float)
+        if u.ndim != 1 or u.size < 2:
+            raise SafetyLimitError(f"drive waveform must be 1-D with at least 2 samples, got shape {u.shape}")
+        if not np.all(np.isfinite(u)):
+            raise SafetyLimitError("drive waveform contains NaN or inf samples")
+        if not fs_Hz > 0:
+            raise SafetyLimitError(f"sample rate must be > 0 Hz, got {fs_Hz!r}")
+        if abs(u[0]) > self.zero_tolerance_V or abs(u[-1]) > self.zero_tolerance_V:
+            raise SafetyLimitError(
+                f"drive waveform must start and end at 0 V (±{self.zero_tolerance_V} V): first "
+                f"{u[0]:.4g} V, last {u[-1]:.4g} V; an output holds its last value, so taper the chirp")
+        peak_in = float(np.max(np.abs(u)))
+        if self.input_limit_V is not None and peak_in > self.input_limit_V:
+            raise SafetyLimitError(
+                f"drive peak {peak_in:.4g} V exceeds the amplifier input limit {self.input_limit_V:.4g} V")
+        peak_out = peak_in * self.gain
+        if peak_out > self.output_limit_V:
+            which = ("bimorph rated voltage" if self.rated_voltage_V is not None
+                     and self.rated_voltage_V <= self.amplifier_output_limit_V else "amplifier output limit")
+            raise SafetyLimitError(
+                f"drive peak {peak_in:.4g} V × gain {self.gain:g} = {peak_out:.4g} V exceeds the {which} "
+                f"{self.output_limit_V:.4g} V; lower the chirp amplitude to ≤ {self.output_limit_V / self.gain:.4g} V")
+        current = 0.0
+        if self.capacitance_F is not None:
+            slope = float(np.max(np.abs(np.diff(u)))) * fs_Hz
+            current = self.capacitance_F * self.gain * slope
+            if self.current_limit_A is not None and current > self.current_limit_A:
+                raise SafetyLimitError(
+                    f"capacitive current C·gain·max|du/dt| = {self.capacitance_F:.3g} F × {self.gain:g} × "
+                    f"{slope:.4g} V/s = {current:.4g} A exceeds the current limit {self.current_limit_A:.4g} A")
+        log.debug("budget ok: in %.4g V, out %.4g V, current %.4g A", peak_in, peak_out, current)
+        return BudgetReport(peak_input_V=peak_in, peak_output_V=peak_out, peak_current_A=current)

@@ -1,0 +1,16 @@
+"""Rig files: loading and validation, the backend registry, the opened Rig and preflight.
+
+The orchestrator imports only ``labstand.hal`` and ``labstand.rig``. The file format is in README.md here.
+"""
+
+from labstand.rig.loader import ROLES, RigConfig, RoleConfig, load_rig, validate_rig
+from labstand.rig.preflight import PreflightEntry, preflight
+from labstand.rig.registry import ENTRY_POINT_GROUP, BackendContext, available_backends, find_backend
+from labstand.rig.rig import Rig, build_instrument
+from labstand.rig.schema import Field, TableSchema, serial_schema
+
+__all__ = [
+    "ENTRY_POINT_GROUP", "BackendContext", "Field", "PreflightEntry", "ROLES", "Rig", "RigConfig", "RoleConfig",
+    "TableSchema", "available_backends", "build_instrument", "find_backend", "load_rig", "preflight",
+    "serial_schema", "validate_rig",
+]
