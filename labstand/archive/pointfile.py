@@ -1,0 +1,235 @@
+"""One point of one tension block as one HDF5 file (``blocks/<block>/point_<iii>.h5``).
+
+Layout (format ``labstand-point/1``; every dataset carries a ``units`` attribute)::
+
+    /                      attrs: format, block, tension_nominal_N, point_index, x_m, status, reason,
+                           retries, n_attempts, selected_attempt, min_coherence, tension_before_N,
+                           tension_after_N, vibrometer_range_m_s_per_V, started_utc, finished_utc,
+                           quality_json, labstand_version
+    /attempts/000 …        one group per attempt, in order; attrs: passed, reason, min_coherence,
+                           tension_before_N, tension_after_N, vibrometer_range_m_s_per_V, fs_Hz,
+                           started_utc, finished_utc, quality_json, has_frf
+        drive_command_V    (n_bursts, n_samples) float64, V
+        drive_monitor_V    (n_bursts, n_samples) float64, V
+        velocity_m_s       (n_bursts, n_samples) float64, m/s
+        overrange          (n_bursts,) bool            (only when known)
+        frf/               (only when has_frf) f_Hz (Hz), H1, H2 (complex128, (m/s)/V), coherence (1);
+                           attr reference
+    /frf                   soft link to the selected attempt's frf group (absent when it has none)
+
+The file is written with :func:`labstand.archive.atomic.write_atomic`, so it exists complete or not at all.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from labstand import __version__
+from labstand.archive.atomic import write_atomic
+from labstand.archive.records import Attempt, BurstData, FrfData, PointRecord
+from labstand.errors import DataFormatError
+
+POINT_FORMAT = "labstand-point/1"
+
+_RAW_UNITS = {"drive_command_V": "V", "drive_monitor_V": "V", "velocity_m_s": "m/s"}
+_FRF_UNITS = {"f_Hz": "Hz", "H1": "(m/s)/V", "H2": "(m/s)/V", "coherence": "1"}
+
+
+def point_filename(point_index: int) -> str:
+    return f"point_{point_index:03d}.h5"
+
+
+def _iso(value: _dt.datetime) -> str:
+    return value.astimezone(_dt.timezone.utc).isoformat()
+
+
+def _float_attr(value: float) -> float:
+    return float(value) if value is not None else math.nan
+
+
+def _write_frf(group: h5py.Group, frf: FrfData) -> None:
+    for name, unit in _FRF_UNITS.items():
+        dataset = group.create_dataset(name, data=getattr(frf, name))
+        dataset.attrs["units"] = unit
+    group.attrs["reference"] = frf.reference
+
+
+def _write_attempt(group: h5py.Group, attempt: Attempt) -> None:
+    bursts = attempt.bursts
+    for name, unit in _RAW_UNITS.items():
+        dataset = group.create_dataset(name, data=np.asarray(getattr(bursts, name), dtype=np.float64))
+        dataset.attrs["units"] = unit
+        dataset.attrs["fs_Hz"] = float(bursts.fs_Hz)
+        dataset.attrs["dims"] = "burst, sample"
+    if bursts.overrange:
+        group.create_dataset("overrange", data=np.asarray(bursts.overrange, dtype=bool))
+    attrs = group.attrs
+    attrs["passed"] = bool(attempt.passed)
+    attrs["reason"] = attempt.reason
+    attrs["min_coherence"] = _float_attr(attempt.min_coherence)
+    attrs["tension_before_N"] = _float_attr(attempt.tension_before_N)
+    attrs["tension_after_N"] = _float_attr(attempt.tension_after_N)
+    attrs["vibrometer_range_m_s_per_V"] = _float_attr(attempt.vibrometer_range_m_s_per_V)
+    attrs["fs_Hz"] = float(bursts.fs_Hz)
+    attrs["started_utc"] = _iso(attempt.started_utc)
+    attrs["finished_utc"] = _iso(attempt.finished_utc)
+    attrs["quality_json"] = json.dumps(attempt.quality, sort_keys=True)
+    attrs["has_frf"] = attempt.frf is not None
+    if attempt.frf is not None:
+        _write_frf(group.create_group("frf"), attempt.frf)
+
+
+def write_point_file(path: Path, record: PointRecord) -> None:
+    """Write ``record`` to ``path`` atomically (never leaves a partial file under that name)."""
+
+    def writer(tmp: Path) -> None:
+        with h5py.File(tmp, "w-") as f:
+            attrs = f.attrs
+            attrs["format"] = POINT_FORMAT
+            attrs["labstand_version"] = __version__
+            attrs["block"] = record.block
+            attrs["tension_nominal_N"] = float(record.tension_nominal_N)
+            attrs["point_index"] = record.point_index
+            attrs["x_m"] = float(record.x_m)
+            attrs["status"] = record.status
+            attrs["reason"] = record.reason
+            attrs["retries"] = record.retries
+            attrs["n_attempts"] = len(record.attempts)
+            attrs["selected_attempt"] = record.selected_attempt
+            attrs["min_coherence"] = _float_attr(record.min_coherence)
+            attrs["tension_before_N"] = _float_attr(record.tension_before_N)
+            attrs["tension_after_N"] = _float_attr(record.tension_after_N)
+            attrs["vibrometer_range_m_s_per_V"] = _float_attr(record.selected.vibrometer_range_m_s_per_V)
+            attrs["started_utc"] = _iso(record.started_utc)
+            attrs["finished_utc"] = _iso(record.finished_utc)
+            attrs["quality_json"] = json.dumps(record.selected.quality, sort_keys=True)
+            attempts = f.create_group("attempts")
+            for number, attempt in enumerate(record.attempts):
+                _write_attempt(attempts.create_group(f"{number:03d}"), attempt)
+            if record.frf is not None:
+                f["frf"] = h5py.SoftLink(f"/attempts/{record.selected_attempt:03d}/frf")
+
+    write_atomic(path, writer)
+
+
+def _attr(path: Path, obj: h5py.HLObject, name: str) -> Any:
+    try:
+        value = obj.attrs[name]
+    except KeyError:
+        raise DataFormatError(f"{path}: {obj.name} has no attribute {name!r}; expected a {POINT_FORMAT} "
+                              f"file written by labstand") from None
+    if isinstance(value, bytes):
+        return value.decode("utf-8")
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _dataset(path: Path, group: h5py.Group, name: str) -> np.ndarray:
+    try:
+        return group[name][()]
+    except KeyError:
+        raise DataFormatError(f"{path}: {group.name} has no dataset {name!r}; expected a {POINT_FORMAT} file") from None
+
+
+def _time(path: Path, obj: h5py.HLObject, name: str) -> _dt.datetime:
+    text = _attr(path, obj, name)
+    try:
+        return _dt.datetime.fromisoformat(text)
+    except (TypeError, ValueError):
+        raise DataFormatError(f"{path}: {obj.name} attribute {name!r} is not an ISO 8601 time: {text!r}") from None
+
+
+def _read_attempt(path: Path, group: h5py.Group) -> Attempt:
+    overrange = tuple(bool(v) for v in group["overrange"][()]) if "overrange" in group else ()
+    bursts = BurstData(fs_Hz=float(_attr(path, group, "fs_Hz")),
+                       drive_command_V=_dataset(path, group, "drive_command_V"),
+                       drive_monitor_V=_dataset(path, group, "drive_monitor_V"),
+                       velocity_m_s=_dataset(path, group, "velocity_m_s"),
+                       overrange=overrange)
+    frf = None
+    if _attr(path, group, "has_frf"):
+        frf_group = group["frf"]
+        frf = FrfData(**{name: _dataset(path, frf_group, name) for name in _FRF_UNITS},
+                      reference=_attr(path, frf_group, "reference"))
+    return Attempt(
+        bursts=bursts, frf=frf, passed=bool(_attr(path, group, "passed")), reason=_attr(path, group, "reason"),
+        min_coherence=float(_attr(path, group, "min_coherence")),
+        tension_before_N=float(_attr(path, group, "tension_before_N")),
+        tension_after_N=float(_attr(path, group, "tension_after_N")),
+        vibrometer_range_m_s_per_V=float(_attr(path, group, "vibrometer_range_m_s_per_V")),
+        started_utc=_time(path, group, "started_utc"), finished_utc=_time(path, group, "finished_utc"),
+        quality=json.loads(_attr(path, group, "quality_json")))
+
+
+def _open(path: Path) -> h5py.File:
+    try:
+        return h5py.File(path, "r")
+    except OSError as exc:
+        raise DataFormatError(f"{path}: cannot be opened as HDF5 ({exc}); the file is left untouched — "
+                              f"move it aside to resume without it") from exc
+
+
+def read_point_summary(path: Path) -> dict[str, Any]:
+    """The root attributes of a point file (cheap: no data read); checks the format tag."""
+    with _open(path) as f:
+        fmt = _attr(path, f, "format")
+        if fmt != POINT_FORMAT:
+            raise DataFormatError(f"{path}: format {fmt!r}, expected {POINT_FORMAT!r}")
+        return {name: _attr(path, f, name) for name in f.attrs}
+
+
+def read_point_file(path: Path) -> PointRecord:
+    """Read a whole point file back into a :class:`PointRecord`."""
+    path = Path(path)
+    with _open(path) as f:
+        fmt = _attr(path, f, "format")
+        if fmt != POINT_FORMAT:
+            raise DataFormatError(f"{path}: format {fmt!r}, expected {POINT_FORMAT!r}")
+        try:
+            groups = f["attempts"]
+        except KeyError:
+            raise DataFormatError(f"{path}: no /attempts group; expected a {POINT_FORMAT} file") from None
+        n_attempts = int(_attr(path, f, "n_attempts"))
+        names = sorted(groups)
+        if len(names) != n_attempts:
+            raise DataFormatError(f"{path}: n_attempts says {n_attempts} but /attempts holds {len(names)} groups")
+        try:
+            attempts = [_read_attempt(path, groups[name]) for name in names]
+            return PointRecord(block=_attr(path, f, "block"),
+                               tension_nominal_N=float(_attr(path, f, "tension_nominal_N")),
+                               point_index=int(_attr(path, f, "point_index")), x_m=float(_attr(path, f, "x_m")),
+                               status=_attr(path, f, "status"), reason=_attr(path, f, "reason"),
+                               attempts=attempts, selected_attempt=int(_attr(path, f, "selected_attempt")))
+        except ValueError as exc:
+            if isinstance(exc, DataFormatError):
+                raise
+            raise DataFormatError(f"{path}: inconsistent contents: {exc}") from exc
+
+
+def read_point_frf(path: Path) -> tuple[dict[str, Any], FrfData | None]:
+    """The root attributes and the selected FRF of a point file, without reading any raw burst."""
+    path = Path(path)
+    with _open(path) as f:
+        fmt = _attr(path, f, "format")
+        if fmt != POINT_FORMAT:
+            raise DataFormatError(f"{path}: format {fmt!r}, expected {POINT_FORMAT!r}")
+        attrs = {name: _attr(path, f, name) for name in f.attrs}
+        if "frf" not in f:
+            return attrs, None
+        group = f["frf"]
+        try:
+            frf = FrfData(**{name: _dataset(path, group, name) for name in _FRF_UNITS},
+                          reference=_attr(path, group, "reference"))
+        except ValueError as exc:
+            if isinstance(exc, DataFormatError):
+                raise
+            raise DataFormatError(f"{path}: inconsistent FRF: {exc}") from exc
+        return attrs, frf
