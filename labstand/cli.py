@@ -17,6 +17,7 @@ from labstand.errors import LabstandError
 
 COMMAND_MODULES: tuple[str, ...] = (
     "labstand.model.commands",
+    "labstand.archive_commands",
 )
 
 

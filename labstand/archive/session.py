@@ -21,7 +21,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, NamedTuple
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -32,7 +32,7 @@ from labstand.archive.journal import EVENT_KINDS, Journal, read_events
 from labstand.archive.pointfile import point_filename, read_point_file, read_point_frf, read_point_summary, \
     write_point_file
 from labstand.archive.provenance import host_info, software_versions, to_jsonable
-from labstand.archive.records import ArchivePlan, PointRecord, utc_now
+from labstand.archive.records import ArchivePlan, FrfData, PointRecord, utc_now
 from labstand.errors import DataFormatError
 
 log = logging.getLogger(__name__)
@@ -103,6 +103,23 @@ class FrfMatrix(NamedTuple):
     x_m: np.ndarray
     H: np.ndarray
     coherence: np.ndarray
+
+
+def stack_frfs(pairs: Sequence[tuple[Mapping[str, Any], FrfData]], *, estimator: str = "H1") -> FrfMatrix:
+    """Stack (point attributes, FRF) pairs, as :meth:`SessionArchive.point_frfs` returns, into an FrfMatrix."""
+    if estimator not in ("H1", "H2"):
+        raise ArchiveError(f"estimator {estimator!r} not allowed; allowed: H1, H2")
+    if not pairs:
+        raise ArchiveError("no FRF to stack")
+    f_Hz = pairs[0][1].f_Hz
+    for attrs, frf in pairs[1:]:
+        if frf.f_Hz.shape != f_Hz.shape or not np.allclose(frf.f_Hz, f_Hz, rtol=1e-12, atol=0.0):
+            raise DataFormatError(f"{attrs.get('file', 'point ' + str(attrs.get('point_index')))}: frequency axis "
+                                  f"differs from the block's other points ({frf.f_Hz.size} lines vs {f_Hz.size}); "
+                                  f"reprocess them alike first")
+    return FrfMatrix(f_Hz=f_Hz.copy(), x_m=np.asarray([float(a["x_m"]) for a, _ in pairs]),
+                     H=np.vstack([getattr(frf, estimator) for _, frf in pairs]),
+                     coherence=np.vstack([frf.coherence for _, frf in pairs]))
 
 
 class _WriteLock:
@@ -488,6 +505,21 @@ class SessionArchive:
         self._check_block(block)
         return [read_point_summary(path) for path in self._point_paths(block).values()]
 
+    def point_frfs(self, block: str, *, include_failed: bool = False) -> list[tuple[dict[str, Any], FrfData]]:
+        """(root attributes, selected FRF) of each finished point of ``block`` that has an FRF, by index.
+
+        Reads only attributes and FRF datasets, never the raw bursts. Failed points are left out
+        unless ``include_failed``.
+        """
+        self._check_block(block)
+        pairs = []
+        for path in self._point_paths(block).values():
+            attrs, frf = read_point_frf(path)
+            if frf is not None and (include_failed or attrs["status"] != "failed"):
+                attrs["file"] = str(path)
+                pairs.append((attrs, frf))
+        return pairs
+
     def frf_matrix(self, block: str, *, estimator: str = "H1", include_failed: bool = False) -> FrfMatrix:
         """The FRFs of a block as one matrix (reads only the FRF datasets, not the raw bursts).
 
@@ -504,27 +536,11 @@ class SessionArchive:
         DataFormatError
             If points disagree on the frequency axis.
         """
-        if estimator not in ("H1", "H2"):
-            raise ArchiveError(f"estimator {estimator!r} not allowed; allowed: H1, H2")
-        self._check_block(block)
-        f_Hz = None
-        xs, rows, cohs = [], [], []
-        for index, path in self._point_paths(block).items():
-            attrs, frf = read_point_frf(path)
-            if frf is None or (attrs["status"] == "failed" and not include_failed):
-                continue
-            if f_Hz is None:
-                f_Hz = frf.f_Hz
-            elif frf.f_Hz.shape != f_Hz.shape or not np.allclose(frf.f_Hz, f_Hz, rtol=1e-12, atol=0.0):
-                raise DataFormatError(f"{path}: frequency axis differs from the block's other points "
-                                      f"({frf.f_Hz.size} lines vs {f_Hz.size}); reprocess them alike first")
-            xs.append(float(attrs["x_m"]))
-            rows.append(getattr(frf, estimator))
-            cohs.append(frf.coherence)
-        if f_Hz is None:
+        pairs = self.point_frfs(block, include_failed=include_failed)
+        if not pairs:
             raise ArchiveError(f"{self.directory}: block {block} has no point with an FRF"
                                f"{'' if include_failed else ' (failed points excluded)'}")
-        return FrfMatrix(f_Hz=f_Hz, x_m=np.asarray(xs), H=np.vstack(rows), coherence=np.vstack(cohs))
+        return stack_frfs(pairs, estimator=estimator)
 
     def events(self) -> list[dict[str, Any]]:
         """Every journal event, oldest first (a truncated last line is ignored)."""

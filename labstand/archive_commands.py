@@ -1,0 +1,53 @@
+"""``labstand export ARCHIVE --uff FILE | --csv DIR``: FRFs of a session archive as UFF 58 or CSV."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from labstand.archive.export import CSV_FORMS, export_csv, export_uff
+from labstand.archive.session import SessionArchive
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "export", help="export a session archive's FRFs to UFF 58 (with 15/82 geometry) or CSV",
+        description="Export the FRFs (and coherence) of a session archive. UFF: datasets 164 (SI units), "
+                    "15 (scan-point nodes), 82 (centerline trace line), 58 (FRF and coherence, even abscissa). "
+                    "CSV: frf_<block>.csv per block and points.csv.")
+    parser.add_argument("archive", metavar="ARCHIVE", help="session archive directory")
+    target = parser.add_mutually_exclusive_group(required=True)
+    target.add_argument("--uff", metavar="FILE", help="write one UFF file")
+    target.add_argument("--csv", metavar="DIR", help="write CSV files into this directory")
+    parser.add_argument("--estimator", choices=("H1", "H2"), default="H1", help="FRF estimator (default H1)")
+    parser.add_argument("--block", action="append", metavar="NAME",
+                        help="export only this block (e.g. T10p50N); repeatable; default all with points")
+    parser.add_argument("--include-failed", action="store_true", help="also export points whose status is failed")
+    parser.add_argument("--band", nargs=2, type=float, metavar=("F_LO_HZ", "F_HI_HZ"),
+                        help="keep only frequency lines in this band [Hz]")
+    parser.add_argument("--binary", action="store_true", help="UFF: write binary 58b records")
+    parser.add_argument("--no-coherence", action="store_true", help="UFF: do not write coherence functions")
+    parser.add_argument("--form", choices=CSV_FORMS, default="reim",
+                        help="CSV: real/imaginary (reim, default) or magnitude/phase (magphase)")
+    parser.add_argument("--json", action="store_true", help="print {'files': [...]} as JSON on stdout")
+    parser.set_defaults(func=run_export)
+
+
+def run_export(args: argparse.Namespace) -> int:
+    archive = SessionArchive.open(args.archive)
+    band = tuple(args.band) if args.band else None
+    if args.uff:
+        files = [export_uff(archive, args.uff, estimator=args.estimator, blocks=args.block,
+                            include_failed=args.include_failed, band_Hz=band,
+                            include_coherence=not args.no_coherence, binary=args.binary)]
+    else:
+        files = export_csv(archive, args.csv, estimator=args.estimator, form=args.form, blocks=args.block,
+                           include_failed=args.include_failed, band_Hz=band)
+    if args.json:
+        json.dump({"archive": str(archive.directory), "files": [str(f) for f in files]}, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        for path in files:
+            print(path)
+    return 0
