@@ -18,6 +18,7 @@ from labstand.errors import LabstandError
 COMMAND_MODULES: tuple[str, ...] = (
     "labstand.model.commands",
     "labstand.archive_commands",
+    "labstand.hal_commands",
 )
 
 

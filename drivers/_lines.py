@@ -1,0 +1,74 @@
+"""Line-oriented command/reply logic shared by the ASCII drivers."""
+
+from __future__ import annotations
+
+import logging
+
+from drivers.transport import Transport
+from labstand.errors import InstrumentError, InstrumentTimeout
+
+log = logging.getLogger(__name__)
+
+
+class PartialReplyError(InstrumentTimeout):
+    """A reply started but its terminator never came."""
+
+
+class GarbledReplyError(InstrumentError):
+    """A complete reply that cannot be understood."""
+
+
+class LineLink:
+    """Send a command line, read one reply line, with errors naming instrument, command and reply.
+
+    Parameters
+    ----------
+    transport : Transport
+        The byte link.
+    instrument : str
+        Name used in every error message (e.g. ``"Zaber stage on /dev/ttyUSB0"``).
+    write_terminator, read_terminator : bytes
+        Line ends in each direction.
+    timeout_s : float or None
+        Per-reply timeout (None: the transport's default).
+    """
+
+    def __init__(self, transport: Transport, instrument: str, *, write_terminator: bytes = b"\n",
+                 read_terminator: bytes = b"\n", timeout_s: float | None = None) -> None:
+        self.transport = transport
+        self.instrument = instrument
+        self.write_terminator = write_terminator
+        self.read_terminator = read_terminator
+        self.timeout_s = timeout_s
+
+    def send(self, command: str) -> None:
+        """Write one command line."""
+        try:
+            data = command.encode("ascii") + self.write_terminator
+        except UnicodeEncodeError as exc:
+            raise InstrumentError("command is not ASCII", instrument=self.instrument, command=command) from exc
+        self.transport.write(data)
+
+    def read_line(self, command: str) -> str:
+        """Read one reply line (terminator stripped) to ``command``."""
+        raw = self.transport.read_until(self.read_terminator, self.timeout_s)
+        if not raw:
+            raise InstrumentTimeout("no reply (check cable, port settings and address)",
+                                    instrument=self.instrument, command=command, reply=raw)
+        if not raw.endswith(self.read_terminator):
+            raise PartialReplyError("reply cut off before its line end (timeout mid-reply or wrong framing)",
+                                    instrument=self.instrument, command=command, reply=raw)
+        try:
+            text = raw[: -len(self.read_terminator)].decode("ascii")
+        except UnicodeDecodeError as exc:
+            raise GarbledReplyError("reply is not ASCII (wrong baud rate or framing?)",
+                                    instrument=self.instrument, command=command, reply=raw) from exc
+        return text.strip("\r\n")
+
+    def query(self, command: str) -> str:
+        """Send ``command`` and return its reply line."""
+        self.send(command)
+        return self.read_line(command)
+
+    def close(self) -> None:
+        self.transport.close()

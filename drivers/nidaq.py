@@ -1,0 +1,266 @@
+"""NI-DAQ over nidaqmx: the synchronized burst (Acquisition) and, optionally, the AO chirp (ChirpSource).
+
+One finite AI task (drive monitor, velocity, optional AO loop-back) runs at ``fs_Hz``; when a drive was
+loaded, a finite AO task is clocked from ``/<dev>/ai/SampleClock`` so output and inputs share one clock.
+The AO task is written with ``auto_start=False`` and started before the AI task (it then waits for the
+first AI clock edge). An AO channel holds its last value, so 0 V is written in ``finally`` on every path.
+
+Both roles of one device share a :class:`NiDaqDevice` through the rig's ``context.shared``.
+
+Without NI's driver, ``import nidaqmx`` works but creating a Task raises ``nidaqmx.errors.DaqNotFoundError``
+(a subclass of ``nidaqmx.errors.Error``); that becomes a :class:`DaqUnavailable` saying what to install.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from labstand.errors import InstrumentError, SafetyLimitError
+from labstand.hal.base import InstrumentBase
+from labstand.hal.records import BurstRecord, Channel
+
+log = logging.getLogger(__name__)
+
+
+class DaqUnavailable(InstrumentError):
+    """NI-DAQmx (the driver) or the device is missing."""
+
+
+def _nidaqmx() -> Any:
+    import nidaqmx
+
+    return nidaqmx
+
+
+def _default_device_info(name: str) -> dict[str, Any]:
+    from nidaqmx.system import Device
+
+    dev = Device(name)
+    return {"product_type": dev.product_type, "serial_number": dev.serial_num}
+
+
+class NiDaqDevice:
+    """One NI device and its wiring, shared by the Acquisition and ChirpSource roles.
+
+    Parameters
+    ----------
+    device : str
+        NI-MAX device name, e.g. ``"Dev1"``.
+    monitor_channel, velocity_channel : str
+        AI physical channels (``"ai0"``) for the amplifier monitor and the vibrometer output.
+    ao_channel : str or None
+        AO physical channel driving the amplifier input, or None if another source drives it.
+    loopback_channel : str or None
+        AI channel wired to the AO output (recorded as ``"drive_out"``), or None.
+    monitor_range_V, velocity_range_V, ao_range_V : float
+        Symmetric ranges, V.
+    start_trigger : str or None
+        Digital edge that starts the AI task (e.g. ``"/Dev1/PFI0"`` from the generator's trigger out).
+    task_factory : callable, optional
+        Makes a task (default ``nidaqmx.Task``); tests inject a fake.
+    device_info : callable, optional
+        ``device_info(name) -> {"product_type", "serial_number"}`` (default reads nidaqmx.system).
+    clock : callable, optional
+        Wall clock for ``t_start_s`` (default ``time.time``).
+    """
+
+    def __init__(self, device: str, *, monitor_channel: str = "ai0", velocity_channel: str = "ai1",
+                 ao_channel: str | None = "ao0", loopback_channel: str | None = None,
+                 monitor_range_V: float = 10.0, velocity_range_V: float = 10.0, ao_range_V: float = 10.0,
+                 start_trigger: str | None = None, task_factory: Callable[[str], Any] | None = None,
+                 device_info: Callable[[str], dict[str, Any]] | None = None,
+                 clock: Callable[[], float] = time.time) -> None:
+        self.device = device
+        self.monitor_channel, self.velocity_channel = monitor_channel, velocity_channel
+        self.ao_channel, self.loopback_channel = ao_channel, loopback_channel
+        self.monitor_range_V, self.velocity_range_V, self.ao_range_V = monitor_range_V, velocity_range_V, ao_range_V
+        self.start_trigger = start_trigger
+        self._task_factory = task_factory
+        self._device_info = device_info or _default_device_info
+        self._clock = clock
+        self.pending_drive: tuple[np.ndarray, float] | None = None
+        self.armed = False
+
+    @property
+    def name(self) -> str:
+        return f"NI-DAQ {self.device}"
+
+    def _errors(self) -> tuple[type[BaseException], ...]:
+        return (_nidaqmx().errors.Error,)
+
+    def new_task(self, name: str) -> Any:
+        factory = self._task_factory or _nidaqmx().Task
+        try:
+            return factory(name)
+        except self._errors() as exc:
+            raise DaqUnavailable(f"cannot create a DAQmx task ({exc}). Install NI-DAQmx from ni.com (the "
+                                 "Python package alone is not enough) and check the device in NI MAX, or "
+                                 "use backend = \"sim\" for a dry run", instrument=self.name) from exc
+
+    def info(self) -> dict[str, Any]:
+        try:
+            return dict(self._device_info(self.device))
+        except self._errors() as exc:
+            raise DaqUnavailable(f"cannot query device {self.device!r} ({exc}); install NI-DAQmx and check "
+                                 "the device name in NI MAX", instrument=self.name) from exc
+
+    def write_zero(self) -> None:
+        """Write 0 V on the AO channel with an on-demand task (an AO channel holds its last value)."""
+        if self.ao_channel is None:
+            return
+        task = self.new_task("labstand_ao_zero")
+        try:
+            task.ao_channels.add_ao_voltage_chan(f"{self.device}/{self.ao_channel}", min_val=-self.ao_range_V,
+                                                 max_val=self.ao_range_V)
+            task.write(0.0, auto_start=True)
+            task.stop()
+        finally:
+            task.close()
+
+    def acquire(self, n_samples: int, fs_Hz: float, fire: Callable[[], None] | None,
+                timeout_s: float) -> BurstRecord:
+        from nidaqmx.constants import AcquisitionType
+
+        if n_samples < 2 or not fs_Hz > 0:
+            raise ValueError(f"need n_samples >= 2 and fs_Hz > 0, got {n_samples}, {fs_Hz}")
+        drive = None
+        if self.pending_drive is not None and self.armed:
+            drive, drive_fs = self.pending_drive
+            if drive.size != n_samples or drive_fs != fs_Hz:
+                raise InstrumentError(f"loaded drive has {drive.size} samples at {drive_fs} Hz but the burst asks "
+                                      f"{n_samples} at {fs_Hz} Hz", instrument=self.name)
+        specs = [("drive_monitor", self.monitor_channel, self.monitor_range_V),
+                 ("velocity", self.velocity_channel, self.velocity_range_V)]
+        if self.loopback_channel is not None:
+            specs.insert(0, ("drive_out", self.loopback_channel, self.ao_range_V))
+        ai = ao = None
+        try:
+            ai = self.new_task("labstand_ai")
+            for name, phys, rng in specs:
+                ai.ai_channels.add_ai_voltage_chan(f"{self.device}/{phys}", name_to_assign_to_channel=name,
+                                                   min_val=-rng, max_val=rng)
+            ai.timing.cfg_samp_clk_timing(fs_Hz, sample_mode=AcquisitionType.FINITE, samps_per_chan=n_samples)
+            if self.start_trigger is not None:
+                ai.triggers.start_trigger.cfg_dig_edge_start_trig(self.start_trigger)
+            if drive is not None:
+                ao = self.new_task("labstand_ao")
+                ao.ao_channels.add_ao_voltage_chan(f"{self.device}/{self.ao_channel}", min_val=-self.ao_range_V,
+                                                   max_val=self.ao_range_V)
+                ao.timing.cfg_samp_clk_timing(fs_Hz, source=f"/{self.device}/ai/SampleClock",
+                                              sample_mode=AcquisitionType.FINITE, samps_per_chan=n_samples)
+                ao.write(drive.tolist(), auto_start=False)
+                ao.start()
+            t_start = self._clock()
+            ai.start()
+            if fire is not None:
+                fire()
+            raw = np.asarray(ai.read(number_of_samples_per_channel=n_samples, timeout=timeout_s), dtype=float)
+            ai.wait_until_done(timeout=timeout_s)
+            if ao is not None:
+                ao.wait_until_done(timeout=timeout_s)
+        except self._errors() as exc:
+            raise InstrumentError(f"DAQmx error during the burst: {exc}", instrument=self.name) from exc
+        finally:
+            for task in (ao, ai):
+                if task is not None:
+                    task.close()
+            self.write_zero()
+        raw = raw.reshape(len(specs), -1)
+        channels = tuple(
+            Channel(name=name, unit="V", range=(-rng, rng), samples=raw[i],
+                    clipped=bool(np.max(np.abs(raw[i])) >= 0.999 * rng))
+            for i, (name, _, rng) in enumerate(specs))
+        return BurstRecord(fs_Hz=fs_Hz, channels=channels, t_start_s=t_start)
+
+
+class NiDaqAcquisition(InstrumentBase):
+    """Acquisition role on a :class:`NiDaqDevice`."""
+
+    def __init__(self, device: NiDaqDevice) -> None:
+        self.dev = device
+
+    def identify(self) -> str:
+        info = self.dev.info()
+        return f"National Instruments {info.get('product_type')} {self.dev.device} (serial {info.get('serial_number')})"
+
+    def read_state(self) -> dict[str, Any]:
+        return {"device": self.dev.device, "monitor_channel": self.dev.monitor_channel,
+                "velocity_channel": self.dev.velocity_channel, "ao_channel": self.dev.ao_channel,
+                "start_trigger": self.dev.start_trigger, **self.dev.info()}
+
+    def channel_names(self) -> tuple[str, ...]:
+        names = ("drive_monitor", "velocity")
+        return ("drive_out", *names) if self.dev.loopback_channel else names
+
+    def acquire(self, n_samples: int, fs_Hz: float, *, fire: Callable[[], None] | None = None,
+                timeout_s: float = 10.0) -> BurstRecord:
+        return self.dev.acquire(n_samples, fs_Hz, fire, timeout_s)
+
+    def safe_state(self) -> None:
+        self.dev.write_zero()
+
+    def close(self) -> None:
+        """Tasks live only inside a burst, so there is nothing to release."""
+
+
+class NiDaqChirpSource(InstrumentBase):
+    """ChirpSource on the DAQ's AO channel.
+
+    The waveform plays inside :meth:`NiDaqAcquisition.acquire`, on the AI sample clock; ``fire`` and
+    ``wait_done`` only check that a waveform is armed, because the output starts with the inputs.
+    """
+
+    def __init__(self, device: NiDaqDevice, *, max_amplitude_V: float = 10.0) -> None:
+        if device.ao_channel is None:
+            raise InstrumentError("no ao_channel configured: this DAQ cannot be the chirp source",
+                                  instrument=device.name)
+        self.dev = device
+        self.max_amplitude_V = min(max_amplitude_V, device.ao_range_V)
+
+    def identify(self) -> str:
+        return f"{NiDaqAcquisition(self.dev).identify()} AO {self.dev.ao_channel}"
+
+    def read_state(self) -> dict[str, Any]:
+        loaded = self.dev.pending_drive
+        return {"ao_channel": self.dev.ao_channel, "armed": self.dev.armed,
+                "loaded_samples": int(loaded[0].size) if loaded else 0}
+
+    def load(self, samples_V: np.ndarray, fs_Hz: float) -> None:
+        u = np.array(samples_V, dtype=float)
+        if u.ndim != 1 or u.size < 2 or not np.all(np.isfinite(u)):
+            raise SafetyLimitError(f"drive must be finite and 1-D with >= 2 samples, got shape {u.shape}")
+        peak = float(np.max(np.abs(u)))
+        if peak > self.max_amplitude_V:
+            raise SafetyLimitError(f"drive peak {peak:.4g} V exceeds the AO limit {self.max_amplitude_V:.4g} V")
+        if abs(u[0]) > 1e-3 or abs(u[-1]) > 1e-3:
+            raise SafetyLimitError(f"drive must start and end at 0 V (first {u[0]:.4g}, last {u[-1]:.4g} V): "
+                                   "an AO channel holds its last value")
+        u.setflags(write=False)
+        self.dev.pending_drive = (u, float(fs_Hz))
+        self.dev.armed = False
+
+    def arm(self) -> None:
+        if self.dev.pending_drive is None:
+            raise InstrumentError("arm() before load()", instrument=self.dev.name)
+        self.dev.armed = True
+
+    def fire(self) -> None:
+        if not self.dev.armed:
+            raise InstrumentError("fire() before arm()", instrument=self.dev.name)
+
+    def wait_done(self, timeout_s: float) -> None:
+        if not self.dev.armed:
+            raise InstrumentError("wait_done() before arm()", instrument=self.dev.name)
+
+    def safe_state(self) -> None:
+        self.dev.armed = False
+        self.dev.write_zero()
+
+    def close(self) -> None:
+        self.dev.pending_drive = None
+        self.dev.armed = False
