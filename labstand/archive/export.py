@@ -135,7 +135,7 @@ def uff_datasets(archive: SessionArchive, *, estimator: str = "H1", blocks: Sequ
                     raise DataFormatError(f"{archive.directory}: block {block} point {attrs['point_index']} {kind} has "
                                           f"non-finite values (e.g. at 0 Hz); pass band_Hz to export a finite band")
                 frf = kind == "FRF"
-                dsets.append(pyuff.prepare_58(
+                dset = pyuff.prepare_58(
                     binary=int(binary),
                     id1=f"{estimator} velocity / drive voltage" if frf else f"coherence for {estimator}",
                     id2=f"{block} T={attrs['tension_nominal_N']:g} N point {attrs['point_index']} x={attrs['x_m']:.6f} m",
@@ -158,7 +158,11 @@ def uff_datasets(archive: SessionArchive, *, estimator: str = "H1", blocks: Sequ
                     orddenom_axis_units_lab="V" if frf else "NONE",
                     z_axis_spec_data_type=0, z_axis_len_unit_exp=0, z_axis_force_unit_exp=0, z_axis_temp_unit_exp=0,
                     z_axis_axis_units_lab="NONE",
-                    data=np.asarray(data, dtype=complex if frf else float), x=f_Hz.copy()))
+                    data=np.asarray(data, dtype=complex if frf else float), x=f_Hz.copy())
+                # Axis names: the writer supports them but prepare_58 does not take them.
+                dset.update(abscissa_axis_lab="Frequency", ordinate_axis_lab="Velocity" if frf else "Coherence",
+                            orddenom_axis_lab="Voltage" if frf else "NONE")
+                dsets.append(dset)
     return dsets
 
 
