@@ -31,7 +31,8 @@ def is_tmp(path: Path) -> bool:
 
 def fsync_file(path: Path) -> None:
     """Flush a closed file's data to the disk."""
-    fd = os.open(path, os.O_RDONLY)
+    # Windows' fsync (_commit) needs a writable handle; POSIX is happy with read-only.
+    fd = os.open(path, os.O_RDWR if os.name == "nt" else os.O_RDONLY)
     try:
         os.fsync(fd)
     finally:
