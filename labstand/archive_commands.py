@@ -6,8 +6,9 @@ import argparse
 import json
 import sys
 
-from labstand.archive.export import CSV_FORMS, export_csv, export_uff
-from labstand.archive.session import SessionArchive
+# The archive and export modules import h5py and pyuff: load them only when `export` runs, so that
+# every other `labstand` command starts fast.
+CSV_FORMS: tuple[str, ...] = ("reim", "magphase")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -35,6 +36,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_export(args: argparse.Namespace) -> int:
+    from labstand.archive.export import export_csv, export_uff
+    from labstand.archive.session import SessionArchive
+
     archive = SessionArchive.open(args.archive)
     band = tuple(args.band) if args.band else None
     if args.uff:
