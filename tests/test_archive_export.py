@@ -155,3 +155,10 @@ def test_cli_export(archive, tmp_path, capsys):
     assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["frf_T6p90N.csv", "points.csv"]
     assert main(["export", str(tmp_path / "nowhere"), "--csv", str(tmp_path / "d")]) == 1
     assert "session.json" in capsys.readouterr().err
+
+
+def test_cli_offers_the_csv_forms_the_exporter_knows():
+    import labstand.archive.export as export
+    import labstand.archive_commands as commands
+
+    assert commands.CSV_FORMS == export.CSV_FORMS
