@@ -102,7 +102,7 @@ class OmegaISeries(_Meter):
                  recognition: str = "*", address: int | None = None, timeout_s: float | None = None) -> None:
         super().__init__(transport, calibration, timeout_s)
         self.command = f"{recognition}{address:02d}X01" if address is not None else f"{recognition}X01"
-        self._value = re.compile(r"^\s*(?:\d{2})?(?:X01)?\s*([-+]?\d*\.?\d+)\s*$")
+        self._value = re.compile(r"^\s*(?:(?:\d{2})?X01)?\s*([-+]?\d*\.?\d+)\s*$")
 
     def reading_units(self) -> float:
         reply = self._link.query(self.command)

@@ -1,0 +1,1 @@
+"""Test doubles for the drivers: scripted and responsive transports, a fake nidaqmx Task API."""
