@@ -185,3 +185,20 @@ def test_single_channel_2d_input_and_readonly_result():
     with pytest.raises(ValueError):
         est.H1[0, 0] = 0.0
     assert est.min_coherence(10.0, 400.0).shape == (1,)
+
+
+def test_burst_chirp_with_rectangular_window_is_leakage_free():
+    # the paper's measurement: a burst chirp whose response decays inside the record
+    from labstand.signals.chirp import ChirpSpec, burst_chirp
+    fs, n = 2048.0, 8192
+    u = burst_chirp(ChirpSpec(burst_fraction=0.4), fs, n)
+    f_n, zeta = 73.0, 0.02                          # one mode like the strip's first
+    w_n = 2 * np.pi * f_n
+    b, a = scipy.signal.bilinear([w_n ** 2], [1.0, 2 * zeta * w_n, w_n ** 2], fs)
+    y = scipy.signal.lfilter(b, a, u)
+    assert np.max(np.abs(y[-200:])) < 1e-9 * np.max(np.abs(y))   # decayed inside the record
+    est = estimate_frf(np.tile(u, (3, 1)), np.tile(y, (3, 1)), fs, detrend="none")
+    band = est.band(1.0, 300.0)
+    _, H_true = scipy.signal.freqz(b, a, worN=est.f_Hz[band], fs=fs)
+    assert np.max(np.abs(est.H1[0, band] / H_true - 1)) < 1e-6
+    assert est.min_coherence(1.0, 300.0)[0] > 1 - 1e-9
