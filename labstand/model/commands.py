@@ -1,0 +1,110 @@
+"""``labstand model``, ``labstand table2`` and ``labstand convergence``."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+from labstand.model.design import StripDesign
+from labstand.model.paper import PAPER_WORST_ERROR_PCT, table2
+from labstand.model.strip import StripModel
+
+CONVERGENCE_ELEMENTS = (32, 64, 128, 256, 512, 1024)
+
+
+def _design_from_args(args) -> StripDesign:
+    design = StripDesign(tension_N=args.tension)
+    if getattr(args, "no_patch", False):
+        design = design.without_patch()
+    elif getattr(args, "patch_edge_mm", None) is not None:
+        design = replace(design, patch=replace(design.patch, leading_edge_m=args.patch_edge_mm * 1e-3))
+    return design
+
+
+def _positive_int(text: str) -> int:
+    import argparse
+
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def cmd_model(args) -> int:
+    design = _design_from_args(args)
+    model = StripModel(design, args.elements)
+    modes = model.modes(args.modes)
+    result = {"tension_N": design.tension_N, "elements": model.n_elements,
+              "patch_leading_edge_m": None if design.patch is None else design.patch.leading_edge_m,
+              "frequencies_Hz": modes.frequencies_Hz.tolist(),
+              "damping_ratios": modes.damping_ratios.tolist()}
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    patch = "none" if design.patch is None else f"leading edge {design.patch.leading_edge_m * 1e3:.1f} mm"
+    print(f"strip model: tension {design.tension_N:g} N, {model.n_elements} elements, patch {patch}")
+    print(f"{'mode':>4}  {'frequency [Hz]':>14}  {'damping [%]':>11}")
+    for i, (f, z) in enumerate(zip(modes.frequencies_Hz, modes.damping_ratios), 1):
+        print(f"{i:>4}  {f:>14.3f}  {100 * z:>11.3f}")
+    return 0
+
+
+def cmd_table2(args) -> int:
+    rows = table2(n_elements=args.elements)
+    worst = max(abs(r.error_pct) for r in rows)
+    if args.json:
+        print(json.dumps({"rows": [r.as_dict() for r in rows], "worst_error_pct": worst}, indent=2))
+        return 0
+    print("Table 2: measured and model frequencies (error = (experiment - model)/experiment)")
+    print(f"{'T [N]':>6} {'mode':>4} {'exp [Hz]':>9} {'paper [Hz]':>10} {'model [Hz]':>10} {'error [%]':>9}")
+    for r in rows:
+        paper = "-" if r.paper_model_Hz is None else f"{r.paper_model_Hz:.1f}"
+        print(f"{r.tension_N:>6.1f} {r.mode:>4d} {r.experiment_Hz:>9.1f} {paper:>10} "
+              f"{r.model_Hz:>10.2f} {r.error_pct:>9.2f}")
+    print(f"worst |error| {worst:.2f} % (the paper's own worst: {PAPER_WORST_ERROR_PCT} %)")
+    return 0
+
+
+def cmd_convergence(args) -> int:
+    design = _design_from_args(args)
+    rows = []
+    for n in CONVERGENCE_ELEMENTS:
+        f = StripModel(design, n).undamped_modes(args.modes)[0] / (2 * 3.141592653589793)
+        rows.append({"elements": n, "frequencies_Hz": f.tolist()})
+    if args.json:
+        print(json.dumps({"tension_N": design.tension_N, "rows": rows}, indent=2))
+        return 0
+    print(f"convergence at {design.tension_N:g} N (undamped natural frequencies [Hz])")
+    print(f"{'elements':>8} " + " ".join(f"{'mode ' + str(i + 1):>12}" for i in range(args.modes)))
+    last = rows[-1]["frequencies_Hz"]
+    for row in rows:
+        print(f"{row['elements']:>8} " + " ".join(f"{f:>12.4f}" for f in row["frequencies_Hz"]))
+    print("change vs 1024 elements [%]:")
+    for row in rows:
+        print(f"{row['elements']:>8} " + " ".join(
+            f"{100 * (f - g) / g:>12.5f}" for f, g in zip(row["frequencies_Hz"], last)))
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("model", help="natural frequencies and damping of the strip model")
+    p.add_argument("--tension", type=float, default=10.5, help="tension [N] (default 10.5)")
+    p.add_argument("--elements", type=_positive_int, default=256, help="B-spline elements (256)")
+    p.add_argument("--modes", type=_positive_int, default=3, help="modes to report (3)")
+    p.add_argument("--no-patch", action="store_true", help="remove the bimorph (bare strip)")
+    p.add_argument("--patch-edge-mm", type=float, help="patch leading edge from the left grip [mm]")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_model)
+
+    p = subparsers.add_parser("table2", help="reproduce the paper's Table 2")
+    p.add_argument("--elements", type=_positive_int, default=256)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_table2)
+
+    p = subparsers.add_parser("convergence", help="first modes for 32 ... 1024 elements")
+    p.add_argument("--tension", type=float, default=10.5)
+    p.add_argument("--modes", type=_positive_int, default=5)
+    p.add_argument("--no-patch", action="store_true")
+    p.add_argument("--patch-edge-mm", type=float)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_convergence)
