@@ -36,7 +36,14 @@ from labstand.io.timedata import TimeData, sample_rate_from_time
 logger = logging.getLogger(__name__)
 
 _UNIT_RE = re.compile(r"^\s*(?P<name>.*?)\s*\[(?P<unit>[^\]]*)\]\s*$")
-_FIRST = object()  # "the first free column" default for the drive
+class _FirstFreeColumn:
+    """Default of ``drive_column``: the first column that is neither time nor record."""
+
+    def __repr__(self) -> str:
+        return "<first free column>"
+
+
+_FIRST = _FirstFreeColumn()
 
 
 def split_name_unit(header: str) -> tuple[str, str]:
