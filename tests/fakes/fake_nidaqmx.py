@@ -1,0 +1,140 @@
+"""A fake of the part of the nidaqmx Task API the NI-DAQ driver uses, recording every call in order.
+
+The fake plays the rig's analog physics crudely but deterministically: the AO buffer, if started on the
+AI sample clock, reaches the monitor input as ``monitor_gain × drive`` and the velocity input as
+``velocity_gain × drive``; the AO channel level is tracked so tests can assert it ends at 0 V.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+class _Channels:
+    def __init__(self, task: "FakeTask", kind: str) -> None:
+        self.task, self.kind = task, kind
+
+    def add_ai_voltage_chan(self, physical_channel: str, name_to_assign_to_channel: str = "",
+                            min_val: float = -5.0, max_val: float = 5.0, **kw: Any) -> None:
+        self.task.log("add_ai_voltage_chan", physical_channel, name_to_assign_to_channel, min_val, max_val)
+        self.task.ai.append((physical_channel, name_to_assign_to_channel, min_val, max_val))
+
+    def add_ao_voltage_chan(self, physical_channel: str, min_val: float = -10.0, max_val: float = 10.0,
+                            **kw: Any) -> None:
+        self.task.log("add_ao_voltage_chan", physical_channel, min_val, max_val)
+        self.task.ao.append(physical_channel)
+
+
+class _Timing:
+    def __init__(self, task: "FakeTask") -> None:
+        self.task = task
+
+    def cfg_samp_clk_timing(self, rate: float, source: str = "", sample_mode: Any = None,
+                            samps_per_chan: int = 1000, **kw: Any) -> None:
+        self.task.log("cfg_samp_clk_timing", rate, source, sample_mode, samps_per_chan)
+        self.task.clock = (rate, source, samps_per_chan)
+
+
+class _StartTrigger:
+    def __init__(self, task: "FakeTask") -> None:
+        self.task = task
+
+    def cfg_dig_edge_start_trig(self, trigger_source: str, **kw: Any) -> None:
+        self.task.log("cfg_dig_edge_start_trig", trigger_source)
+
+
+class _Triggers:
+    def __init__(self, task: "FakeTask") -> None:
+        self.start_trigger = _StartTrigger(task)
+
+
+class FakeTask:
+    def __init__(self, ni: "FakeNi", name: str) -> None:
+        self.ni, self.name = ni, name
+        self.ai: list[tuple[str, str, float, float]] = []
+        self.ao: list[str] = []
+        self.clock: tuple[float, str, int] | None = None
+        self.buffer: np.ndarray | None = None
+        self.started = False
+        self.closed = False
+        self.ai_channels = _Channels(self, "ai")
+        self.ao_channels = _Channels(self, "ao")
+        self.timing = _Timing(self)
+        self.triggers = _Triggers(self)
+
+    def log(self, method: str, *args: Any) -> None:
+        self.ni.calls.append((self.name, method, *args))
+
+    def write(self, data: Any, auto_start: bool = False, **kw: Any) -> None:
+        self.log("write", "scalar" if np.isscalar(data) else len(data), auto_start)
+        arr = np.atleast_1d(np.asarray(data, dtype=float))
+        if auto_start:
+            for ch in self.ao:
+                self.ni.ao_level[ch] = float(arr[-1])
+        else:
+            self.buffer = arr
+
+    def start(self) -> None:
+        self.log("start")
+        self.started = True
+        if self.ai:
+            for other in self.ni.tasks:
+                # AO clocked from the AI sample clock starts playing with the AI task.
+                if other.ao and other.started and other.clock and other.clock[1].endswith("/ai/SampleClock"):
+                    self.ni.played = other.buffer
+                    for ch in other.ao:
+                        self.ni.ao_level[ch] = float(other.buffer[-1])
+
+    def read(self, number_of_samples_per_channel: int = 1, timeout: float = 10.0) -> list[list[float]]:
+        self.log("read", number_of_samples_per_channel)
+        if self.ni.fail_on_read is not None:
+            raise self.ni.fail_on_read
+        n = number_of_samples_per_channel
+        drive = self.ni.played if self.ni.played is not None else self.ni.external_drive(n)
+        out = []
+        for _, name, lo, hi in self.ai:
+            gain = {"drive_monitor": self.ni.monitor_gain, "velocity": self.ni.velocity_gain}.get(name, 1.0)
+            out.append(np.clip(gain * drive[:n], lo, hi).tolist())
+        return out
+
+    def wait_until_done(self, timeout: float = 10.0) -> None:
+        self.log("wait_until_done")
+
+    def stop(self) -> None:
+        self.log("stop")
+
+    def close(self) -> None:
+        self.log("close")
+        self.closed = True
+
+
+class FakeNi:
+    """The fake driver: ``task_factory`` and ``device_info`` to inject into :class:`drivers.nidaq.NiDaqDevice`."""
+
+    def __init__(self, *, monitor_gain: float = 0.5, velocity_gain: float = 2.0) -> None:
+        self.calls: list[tuple[Any, ...]] = []
+        self.tasks: list[FakeTask] = []
+        self.ao_level: dict[str, float] = {}
+        self.played: np.ndarray | None = None
+        self.fail_on_read: BaseException | None = None
+        self.monitor_gain, self.velocity_gain = monitor_gain, velocity_gain
+
+    def task_factory(self, name: str) -> FakeTask:
+        task = FakeTask(self, name)
+        self.tasks.append(task)
+        self.calls.append((name, "create"))
+        return task
+
+    def device_info(self, name: str) -> dict[str, Any]:
+        return {"product_type": "USB-6361", "serial_number": 0x1A2B}
+
+    @staticmethod
+    def external_drive(n: int) -> np.ndarray:
+        # An external source's chirp as the DAQ would see it: a tapered sine, 0 V at both ends.
+        t = np.arange(n)
+        return 0.4 * np.sin(np.pi * t / max(n - 1, 1)) * np.sin(0.3 * t)
+
+    def methods(self, task: str) -> list[str]:
+        return [c[1] for c in self.calls if c[0] == task]
