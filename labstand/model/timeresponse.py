@@ -70,7 +70,10 @@ def modal_response(drive: np.ndarray, lam: np.ndarray, real_mode: np.ndarray, ga
         else:
             den = np.array([1.0, -2.0 * a[k].real, abs(a[k]) ** 2])
         S[k] = lfilter([1.0], den, u)
-    y = r0 @ S
-    y[:, 1:] += r1 @ S[:, :-1]
-    y[:, 2:] += r2 @ S[:, :-2]
+    # one product on the contiguous filter bank, then the delayed numerator terms by shifting
+    n_points = gains.shape[0]
+    P = np.vstack([r0, r1, r2]) @ S
+    y = P[:n_points]
+    y[:, 1:] += P[n_points:2 * n_points, :-1]
+    y[:, 2:] += P[2 * n_points:, :-2]
     return y
