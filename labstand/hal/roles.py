@@ -14,6 +14,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from labstand.hal.records import BurstRecord, MonitorCheck
+from labstand.hal.safety import BudgetReport
 
 
 @runtime_checkable
@@ -81,8 +82,8 @@ class Amplifier(Instrument, Protocol):
         """Monitor output volts per output volt, V/V."""
         ...
 
-    def check_waveform(self, samples_V: np.ndarray, fs_Hz: float) -> None:
-        """Raise SafetyLimitError if the input waveform would exceed any amplifier or actuator limit."""
+    def check_waveform(self, samples_V: np.ndarray, fs_Hz: float) -> BudgetReport:
+        """Raise SafetyLimitError if the input waveform (shape (n,), V) would exceed any limit; else report use."""
         ...
 
     def check_monitor(self, input_V: np.ndarray, monitor_V: np.ndarray) -> MonitorCheck:

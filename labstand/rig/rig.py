@@ -129,7 +129,7 @@ class Rig:
     def daq(self) -> Acquisition:
         return self.get("daq")
 
-    def check_drive(self, samples_V: np.ndarray, fs_Hz: float) -> BudgetReport | None:
+    def check_drive(self, samples_V: np.ndarray, fs_Hz: float) -> BudgetReport:
         """Check a drive waveform against the amplifier's voltage budget; SafetyLimitError before any output."""
         return self.amplifier.check_waveform(samples_V, fs_Hz)
 

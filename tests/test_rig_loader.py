@@ -1,0 +1,176 @@
+"""Rig files: the lab rig validates; wrong keys, types, ports and limits are rejected before connecting."""
+
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from labstand.errors import ConfigError
+from labstand.rig import Field, TableSchema, available_backends, load_rig
+
+LAB = Path(__file__).resolve().parents[1] / "sessions" / "rigs" / "lab.toml"
+
+
+def write(tmp_path, text, name="rig.toml"):
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+ZABER = """
+[scan_stage]
+backend = "zaber"
+microstep_m = 1e-7
+x_min_m = 0.0
+x_max_m = 0.2
+[scan_stage.serial]
+port = "/dev/ttyUSB2"
+"""
+
+
+def test_drivers_are_registered_as_entry_points():
+    assert {"keysight33500b", "nidaq", "trek50_750", "polytec_ofv3001", "polytec_ofv5000", "omega_iseries",
+            "dpm3", "zaber"} <= set(available_backends())
+
+
+def test_lab_rig_validates_with_defaults_filled():
+    cfg = load_rig(LAB)
+    assert list(cfg.roles) == ["chirp_source", "amplifier", "vibrometer", "load_cell", "scan_stage", "daq"]
+    assert cfg.bimorph["rated_voltage_V"] == 60.0
+    assert cfg.roles["scan_stage"].settings["serial"]["baudrate"] == 115200
+    assert cfg.roles["load_cell"].settings["serial"]["parity"] == "O"
+    assert cfg.roles["scan_stage"].settings["again_retries"] == 3  # default
+    snap = cfg.snapshot()
+    assert snap["amplifier"]["backend"] == "trek50_750" and snap["vibrometer"]["serial"]["port"] == "/dev/ttyUSB0"
+
+
+def test_settings_are_read_only():
+    cfg = load_rig(LAB)
+    with pytest.raises(TypeError):
+        cfg.roles["daq"].settings["device"] = "Dev2"
+
+
+def expect_error(tmp_path, text, *fragments):
+    p = write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_rig(p)
+    msg = str(info.value)
+    assert str(p) in msg
+    for f in fragments:
+        assert f in msg, msg
+    return info.value
+
+
+def test_unknown_key(tmp_path):
+    err = expect_error(tmp_path, ZABER.replace("x_min_m = 0.0", "x_min_m = 0.0\nspeed = 3"),
+                       "scan_stage.speed", "unknown key", "microstep_m", "x_max_m")
+    assert err.key == "scan_stage.speed" and err.value == 3
+
+
+def test_wrong_type(tmp_path):
+    expect_error(tmp_path, ZABER.replace("microstep_m = 1e-7", 'microstep_m = "small"'),
+                 "scan_stage.microstep_m", "must be a number", "'small'")
+
+
+def test_bool_is_not_a_number(tmp_path):
+    expect_error(tmp_path, ZABER.replace("microstep_m = 1e-7", "microstep_m = true"), "must be a number")
+
+
+def test_bad_serial_port(tmp_path):
+    expect_error(tmp_path, ZABER.replace("/dev/ttyUSB2", "USB2"), "scan_stage.serial.port", "not a serial port",
+                 "'USB2'", "COM3")
+
+
+def test_bad_baud_rate(tmp_path):
+    expect_error(tmp_path, ZABER + "baudrate = 12345\n", "scan_stage.serial.baudrate", "12345", "115200")
+
+
+def test_limit_out_of_range(tmp_path):
+    expect_error(tmp_path, ZABER.replace("x_max_m = 0.2", "x_max_m = 5.0"), "scan_stage.x_max_m",
+                 "above the maximum", "<= 1")
+
+
+def test_limits_in_wrong_order(tmp_path):
+    expect_error(tmp_path, ZABER.replace("x_max_m = 0.2", "x_max_m = -0.1"), "scan_stage.x_max_m",
+                 "greater than scan_stage.x_min_m")
+
+
+def test_missing_required_key(tmp_path):
+    expect_error(tmp_path, ZABER.replace("microstep_m = 1e-7\n", ""), "scan_stage.microstep_m",
+                 "missing required key")
+
+
+def test_trek_output_limit_above_750(tmp_path):
+    expect_error(tmp_path, '[amplifier]\nbackend = "trek50_750"\noutput_limit_V = 1000.0\n',
+                 "amplifier.output_limit_V", "1000.0", "<= 750")
+
+
+def test_bad_visa_resource(tmp_path):
+    expect_error(tmp_path, '[chirp_source]\nbackend = "keysight33500b"\nresource = "my generator"\n',
+                 "chirp_source.resource", "not a VISA resource")
+
+
+def test_unknown_backend(tmp_path):
+    expect_error(tmp_path, '[daq]\nbackend = "nidaqx"\n', "daq.backend", "unknown backend", "'nidaqx'", "nidaq")
+
+
+def test_backend_without_that_role(tmp_path):
+    expect_error(tmp_path, '[load_cell]\nbackend = "zaber"\n', "load_cell.backend",
+                 "does not provide role 'load_cell'", "scan_stage")
+
+
+def test_unknown_table(tmp_path):
+    expect_error(tmp_path, '[camera]\nbackend = "x"\n', "key 'camera'", "unknown table", "scan_stage")
+
+
+def test_missing_backend(tmp_path):
+    expect_error(tmp_path, "[daq]\ndevice = 'Dev1'\n", "daq.backend", "missing or empty backend")
+
+
+def test_bimorph_rating_required_and_positive(tmp_path):
+    expect_error(tmp_path, "[bimorph]\ncapacitance_F = 1e-7\n", "bimorph.rated_voltage_V", "missing")
+    expect_error(tmp_path, "[bimorph]\nrated_voltage_V = -5\n", "bimorph.rated_voltage_V", "below the minimum")
+
+
+def test_bad_toml_and_missing_file(tmp_path):
+    expect_error(tmp_path, "[daq\n", "not valid TOML")
+    with pytest.raises(ConfigError, match="cannot read rig file"):
+        load_rig(tmp_path / "nope.toml")
+
+
+def test_no_connection_is_attempted_during_validation(tmp_path):
+    calls = []
+
+    def factory(role, config, context):
+        calls.append(role)
+
+    factory.schema = {"daq": TableSchema({"rate_Hz": Field("float", min=1.0)})}
+    p = write(tmp_path, "[daq]\nbackend = 'mine'\nrate_Hz = 100\n")
+    cfg = load_rig(p, backends={"mine": factory})
+    assert cfg.roles["daq"].settings == {"rate_Hz": 100.0} and calls == []
+
+
+def test_backend_schema_declares_its_own_keys(tmp_path):
+    """How the simulated backend accepts keys such as a true tension or a fault script."""
+
+    def sim(role, config, context):
+        return None
+
+    sim.schema = {"load_cell": TableSchema({"true_tension_N": Field("float", required=True, min=0.0),
+                                            "faults": Field("str_list")})}
+    p = write(tmp_path, "[load_cell]\nbackend = 'sim'\ntrue_tension_N = 10.5\nfaults = ['timeout@3']\n")
+    cfg = load_rig(p, backends={"sim": sim})
+    assert cfg.roles["load_cell"].settings["faults"] == ("timeout@3",)
+    bad = write(tmp_path, "[load_cell]\nbackend = 'sim'\ntrue_tension_N = -1\n", "bad.toml")
+    with pytest.raises(ConfigError, match="true_tension_N"):
+        load_rig(bad, backends={"sim": sim})
+
+
+def test_backend_without_schema_passes_keys_through(tmp_path, caplog):
+    def plain(role, config, context):
+        return None
+
+    p = write(tmp_path, "[daq]\nbackend = 'plain'\nanything = 1\n")
+    cfg = load_rig(p, backends={"plain": plain})
+    assert cfg.roles["daq"].settings == {"anything": 1}
+    assert "declares no schema" in caplog.text
