@@ -1,0 +1,1 @@
+"""Fit measurements against the model: modal identification, FE model updating, MAC."""
