@@ -27,6 +27,10 @@ _RANGE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(mm|um|µm|m)/s/V\s*$")
 _UNIT_M = {"mm": 1e-3, "um": 1e-6, "µm": 1e-6, "m": 1.0}
 
 
+class CommandRejected(InstrumentError):
+    """The OFV-5000 answered with an error line."""
+
+
 def _close(a: float, b: float) -> bool:
     return abs(a - b) <= 1e-9 * max(abs(a), abs(b))
 
@@ -136,7 +140,7 @@ class Ofv5000(InstrumentBase):
     def _ask(self, line: str) -> str:
         reply = self._link.query(line)
         if reply.strip().lower().startswith(self._error_prefix):
-            raise InstrumentError("controller rejected the command", instrument=self._link.instrument,
+            raise CommandRejected("controller rejected the command", instrument=self._link.instrument,
                                   command=line, reply=reply)
         return reply.strip()
 
@@ -157,6 +161,17 @@ class Ofv5000(InstrumentBase):
                                         command=command, reply=reply)
             self._ranges = {self._parse_range(s, command): s.strip() for s in items}
         return self._ranges
+
+    def discover_decoders(self, max_index: int = 4) -> dict[int, str]:
+        """Installed velocity decoders, index → name, asking ``GetDevInfo,VeloDec,<i>,Name`` for i = 0, 1, …
+        until the controller rejects an index (or ``max_index`` is reached)."""
+        found: dict[int, str] = {}
+        for i in range(max_index + 1):
+            try:
+                found[i] = self._ask(f"GetDevInfo,VeloDec,{i},Name")
+            except CommandRejected:
+                break
+        return found
 
     def identify(self) -> str:
         name = self._ask(f"GetDevInfo,VeloDec,{self.decoder_index},Name")

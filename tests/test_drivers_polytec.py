@@ -160,3 +160,17 @@ def test_5000_low_pass():
     v, t = ofv5000([(b"Set,VeloFilter,0,LowPassRange,20 kHz\n", b"20 kHz\n")])
     v.set_low_pass("20 kHz")
     t.assert_done()
+
+
+def test_5000_decoder_discovery_stops_at_first_rejected_index():
+    v, t = ofv5000([(b"GetDevInfo,VeloDec,0,Name\n", b"VD-09\n"), (b"GetDevInfo,VeloDec,1,Name\n", b"DD-900\n"),
+                    (b"GetDevInfo,VeloDec,2,Name\n", b"Error: invalid index\n")])
+    assert v.discover_decoders() == {0: "VD-09", 1: "DD-900"}
+    t.assert_done()
+
+
+def test_5000_decoder_discovery_timeout_propagates():
+    v, t = ofv5000([(b"GetDevInfo,VeloDec,0,Name\n", TIMEOUT)])
+    with pytest.raises(InstrumentTimeout):
+        v.discover_decoders()
+    t.assert_done()
