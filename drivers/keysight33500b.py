@@ -111,10 +111,21 @@ class Keysight33500B(InstrumentBase):
         }
 
     def safe_state(self) -> None:
-        """Abort any burst, output DC 0 V, switch the output off."""
+        """Abort any burst, output DC 0 V, switch the output off.
+
+        Every step is attempted even if an earlier one fails (the output must still go off); the first
+        failure is raised afterwards.
+        """
         ch = self.channel
+        first: InstrumentError | None = None
         for command in ("ABOR", f"SOUR{ch}:FUNC DC", f"SOUR{ch}:VOLT:OFFS 0", f"OUTP{ch} OFF"):
-            self._write(command)
+            try:
+                self._write(command)
+            except InstrumentError as exc:
+                log.error("%s: %s failed while going safe: %s", self._link.instrument, command, exc)
+                first = first or exc
+        if first is not None:
+            raise first
 
     def close(self) -> None:
         if not self._closed:

@@ -163,8 +163,8 @@ class ZaberStage(InstrumentBase):
                      message_id=int(m.group(3)) if m.group(3) is not None else None, status=m.group(4),
                      busy=m.group(5) == "BUSY", flag=m.group(6), data=(m.group(7) or "").strip())
 
-    def _request(self, command: str, *, axis: int | None = -1) -> Reply:
-        use_axis = self.axis if axis == -1 else axis
+    def _request(self, command: str, *, device_level: bool = False) -> Reply:
+        use_axis = None if device_level else self.axis
         for attempt in range(self.again_retries + 1):
             line, msg_id = self._format(command, use_axis)
             self._link.send(line)
@@ -228,8 +228,8 @@ class ZaberStage(InstrumentBase):
         return self._limits
 
     def identify(self) -> str:
-        dev = self._request("get deviceid", axis=None).data
-        version = self._request("get version", axis=None).data
+        dev = self._request("get deviceid", device_level=True).data
+        version = self._request("get version", device_level=True).data
         return f"Zaber device {self.device} (device id {dev}, firmware {version}) at {self._link.transport.name}"
 
     def read_state(self) -> dict[str, Any]:

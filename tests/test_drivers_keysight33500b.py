@@ -155,7 +155,7 @@ def test_reset():
 @pytest.fixture
 def sim_generator():
     transport = VisaTransport(SIM_RESOURCE, visa_library=f"{SIM_YAML}@sim", timeout_s=0.5)
-    g = Keysight33500B(transport)
+    g = Keysight33500B(transport, timeout_s=0.05)
     yield g
     g.close()
 
@@ -189,3 +189,17 @@ def test_visa_transport_delegates_binary_block_to_pyvisa():
     transport.write_binary_values("SOUR1:DATA:ARB chirp,", [0.0, 1.0], datatype="f", is_big_endian=False)
     assert transport._res.calls == [(("SOUR1:DATA:ARB chirp,", [0.0, 1.0]),
                                      {"datatype": "f", "is_big_endian": False, "termination": "\n"})]
+
+
+def test_safe_state_tries_every_step_even_after_an_error():
+    g, t = gen([(b"ABOR\n", None), (b"SYST:ERR?\n", b'-221,"Settings conflict"\n'), (b"SYST:ERR?\n", OK)]
+               + step("SOUR1:FUNC DC") + step("SOUR1:VOLT:OFFS 0") + step("OUTP1 OFF"))
+    with pytest.raises(ScpiError, match="Settings conflict"):
+        g.safe_state()
+    t.assert_done()
+
+
+def test_pyvisa_sim_silence_is_a_timeout(sim_generator):
+    # ABOR has no reply: the VISA transport turns the VISA timeout into an empty read, the driver names it.
+    with pytest.raises(InstrumentTimeout, match="ABOR"):
+        sim_generator._link.query("ABOR")

@@ -8,7 +8,8 @@ import pytest
 from fakes.bench import FakeBench
 from labstand.errors import InstrumentError, SafetyLimitError
 from labstand.hal import ROLE_PROTOCOLS
-from labstand.rig import Rig
+from labstand.errors import ConfigError
+from labstand.rig import Rig, TableSchema
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "sessions" / "rigs" / "lab.toml"
@@ -119,5 +120,16 @@ def test_subset_of_roles_and_missing_role():
     bench = FakeBench()
     with Rig.open(LAB, roles=["scan_stage"], backends=bench.backends()) as rig:
         assert rig.roles == ("scan_stage",)
-        with pytest.raises(Exception, match="no instrument for the role"):
+        with pytest.raises(ConfigError, match="no instrument for the role"):
             rig.vibrometer
+
+
+def test_backend_returning_the_wrong_thing_is_rejected(tmp_path):
+    def wrong(role, config, context):
+        return object()
+
+    wrong.schema = {"scan_stage": TableSchema({})}
+    p = tmp_path / "rig.toml"
+    p.write_text('[scan_stage]\nbackend = "wrong"\n')
+    with pytest.raises(ConfigError, match="does not implement ScanStage"):
+        Rig.open(p, backends={"wrong": wrong})

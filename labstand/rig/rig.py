@@ -78,13 +78,11 @@ class Rig:
                 raise ConfigError("role not in the rig file", file=str(config.path or "<rig>"), key=role,
                                   allowed=", ".join(config.roles) or "no roles configured")
         context = BackendContext(rig_path=config.path, rig=config)
-        opened: dict[str, Any] = {}
-        result = cls(config, opened, context)
+        result = cls(config, {}, context)
         try:
             for role in ROLES:
                 if role in wanted:
-                    opened[role] = build_instrument(config, role, context)
-                    result._instruments[role] = opened[role]
+                    result._instruments[role] = build_instrument(config, role, context)
         except BaseException:
             result.shutdown(raise_errors=False)
             raise
