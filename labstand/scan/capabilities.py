@@ -1,0 +1,101 @@
+"""Optional abilities the orchestrator looks for on a rig, beyond the standard roles.
+
+None of the hal roles can *set* the strip tension or *wait* without a wall clock. Some rigs can: the
+simulated world sets its tension and runs on a virtual clock. A backend offers such an ability by
+implementing one of these runtime-checkable protocols on any of its instruments, or on an object it
+puts in ``BackendContext.shared``; :func:`find_capability` finds it. The orchestrator never needs to
+know which backend it talks to.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any, Protocol, TypeVar, runtime_checkable
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+
+@runtime_checkable
+class TensionActuator(Protocol):
+    """Something that sets the strip tension itself (a motorized grip, or the simulated world)."""
+
+    def set_tension_N(self, tension_N: float) -> None:
+        """Set the strip tension to ``tension_N`` newtons and return when it is applied."""
+        ...
+
+
+@runtime_checkable
+class SettleClock(Protocol):
+    """The clock the rig's physics runs on: waiting ``seconds`` lets the strip settle by that much.
+
+    On a real rig this is the wall clock; a simulated rig advances its virtual clock instantly.
+    """
+
+    def sleep(self, seconds: float) -> None:
+        """Let ``seconds`` of rig time pass."""
+        ...
+
+    def now_s(self) -> float:
+        """Current rig time, s."""
+        ...
+
+
+class WallClock:
+    """Real time: waits on an Event, so Ctrl-C interrupts a long settle at once."""
+
+    def __init__(self) -> None:
+        self._never = threading.Event()
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0:
+            self._never.wait(seconds)
+
+    def now_s(self) -> float:
+        return time.monotonic()
+
+
+def _candidates(rig: Any, first_role: str | None) -> Iterator[Any]:
+    roles = list(getattr(rig, "roles", ()))
+    if first_role in roles:
+        roles.remove(first_role)
+        roles.insert(0, first_role)
+    for role in roles:
+        yield rig.get(role)
+    context = getattr(rig, "context", None)
+    shared = getattr(context, "shared", None)
+    if isinstance(shared, dict):
+        yield from shared.values()
+
+
+def find_capability(rig: Any, protocol: type[T], *, prefer_role: str | None = None) -> T | None:
+    """The first instrument (``prefer_role`` first) or shared backend object implementing ``protocol``."""
+    for candidate in _candidates(rig, prefer_role):
+        if isinstance(candidate, protocol):
+            log.debug("capability %s provided by %s", protocol.__name__, type(candidate).__name__)
+            return candidate
+    return None
+
+
+def rig_is_simulated(rig: Any) -> bool:
+    """True when the rig's instruments say they are simulated (attribute ``simulated = True``) or every
+    role uses the backend named ``sim``."""
+    for role in getattr(rig, "roles", ()):
+        if getattr(rig.get(role), "simulated", False) is True:
+            return True
+    config = getattr(rig, "config", None)
+    roles = getattr(config, "roles", None)
+    return bool(roles) and all(rc.backend == "sim" for rc in roles.values())
+
+
+@runtime_checkable
+class Reseedable(Protocol):
+    """A backend whose random draws (simulated noise) come from a generator the session seeds."""
+
+    def reseed(self, seed: int) -> None:
+        """Restart the backend's one ``numpy.random.Generator`` from ``seed``."""
+        ...

@@ -1,0 +1,313 @@
+"""Session files: a TOML description of a scan, validated into a :class:`Session` holding a ScanPlan.
+
+Keys (every table optional except ``[session].rig``; defaults are the ScanPlan defaults)::
+
+    [session]
+    name = "dry run"                 # label (default: the file name without .toml)
+    description = "..."
+    rig = "rigs/sim.toml"            # rig file, relative to this session file
+    seed = 20250301                  # seed of the session's random generator (simulated noise)
+    output_dir = "runs"              # where `labstand run` puts the archive without --out
+                                     # (relative to the current directory); archive = <output_dir>/<name>_<UTC time>
+
+    [points]                         # either count (+ length_m) or an explicit x_m list
+    count = 20                       # x_i = length_m * (i + 1) / (count + 1)
+    length_m = 0.218
+    x_m = [0.02, 0.05, ...]          # explicit positions from the left grip [m]
+
+    [tension]
+    nominal_N = 10.5                 # one value or a list: one archive block per tension
+    settle_s = 10.0                  # wait after setting a tension
+    tolerance_N = 0.3                # gate: |reading - nominal|
+    max_drift_N = 0.2                # gate: |after - before| within an attempt
+
+    [excitation]                     # labstand.signals.ChirpSpec
+    f_start_Hz = 0.1
+    f_stop_Hz = 325.0
+    amplitude_V = 0.5                # at the amplifier input
+    sweep = "linear"                 # or "log"
+    burst_fraction = 0.5
+    taper_s = 0.01
+
+    [acquisition]
+    fs_Hz = 2048.0
+    record_s = 4.0
+    averages = 10
+    settle_s = 0.5
+    window = "rectangular"
+    timeout_margin_s = 5.0
+
+    [quality]
+    band_Hz = [5.0, 320.0]
+    min_coherence = 0.9
+    max_retries = 2
+    check_monitor = true
+
+    [scan]
+    home_stage = true
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from labstand.errors import ConfigError
+from labstand.scan.plan import STRIP_LENGTH_M, config_message, AcquisitionSettings, QualityGate, ScanPlan, equally_spaced_points
+from labstand.signals.chirp import ChirpSpec
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+log = logging.getLogger(__name__)
+
+_NUMBER = "a number"
+
+
+@dataclass(frozen=True)
+class _Key:
+    kind: str  # "float", "int", "bool", "str", "float_list", "float_or_list"
+    allowed: str = ""
+
+
+SCHEMA: dict[str, dict[str, _Key]] = {
+    "session": {"name": _Key("str"), "description": _Key("str"), "rig": _Key("str", "a rig file path"),
+                "seed": _Key("int", "an integer >= 0"), "output_dir": _Key("str", "a directory path")},
+    "points": {"count": _Key("int", "an integer >= 1"), "length_m": _Key("float", "> 0 m"),
+               "x_m": _Key("float_list", "a list of positions in m")},
+    "tension": {"nominal_N": _Key("float_or_list", "a tension in N or a list of them"),
+                "settle_s": _Key("float", "0 .. 3600 s"), "tolerance_N": _Key("float", "> 0 N"),
+                "max_drift_N": _Key("float", "> 0 N")},
+    "excitation": {"f_start_Hz": _Key("float"), "f_stop_Hz": _Key("float"), "amplitude_V": _Key("float"),
+                   "sweep": _Key("str", "'linear' or 'log'"), "burst_fraction": _Key("float"),
+                   "taper_s": _Key("float")},
+    "acquisition": {"fs_Hz": _Key("float"), "record_s": _Key("float"), "averages": _Key("int"),
+                    "settle_s": _Key("float"), "window": _Key("str"), "timeout_margin_s": _Key("float")},
+    "quality": {"band_Hz": _Key("float_list", "[low, high] in Hz"), "min_coherence": _Key("float", "0 .. 1"),
+                "max_retries": _Key("int", "0 .. 20"), "check_monitor": _Key("bool")},
+    "scan": {"home_stage": _Key("bool")},
+}
+
+
+@dataclass(frozen=True)
+class Session:
+    """A validated session: what to do (the plan) and with which rig.
+
+    Attributes
+    ----------
+    name : str
+    description : str
+    path : Path or None
+        The session file (None when built in Python).
+    rig_path : Path
+        The rig file, absolute.
+    seed : int or None
+        Seed of the session's random generator (the simulated world's noise).
+    output_dir : Path
+        Default parent directory of the archive.
+    plan : ScanPlan
+    config : dict
+        The resolved session as plain data (what the archive stores and ``--resume`` rebuilds from).
+    """
+
+    name: str
+    description: str
+    path: Path | None
+    rig_path: Path
+    seed: int | None
+    output_dir: Path
+    plan: ScanPlan
+    config: dict[str, Any]
+
+
+def _check_value(file: str, table: str, key: str, spec: _Key, value: Any) -> Any:
+    full = f"{table}.{key}"
+
+    def bad(msg: str) -> ConfigError:
+        return ConfigError(msg, file=file, key=full, value=value, allowed=spec.allowed or spec.kind)
+
+    if spec.kind == "str":
+        if not isinstance(value, str):
+            raise bad("must be a string")
+        return value
+    if spec.kind == "bool":
+        if not isinstance(value, bool):
+            raise bad("must be true or false")
+        return value
+    if spec.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad("must be an integer")
+        return value
+    if spec.kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad(f"must be {_NUMBER}")
+        return float(value)
+    if spec.kind in ("float_list", "float_or_list"):
+        if spec.kind == "float_or_list" and isinstance(value, (int, float)) and not isinstance(value, bool):
+            return [float(value)]
+        if not isinstance(value, list) or not value:
+            raise bad("must be a non-empty list of numbers")
+        for i, v in enumerate(value):
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(f"must be {_NUMBER}", file=file, key=f"{full}[{i}]", value=v,
+                                  allowed=spec.allowed)
+        return [float(v) for v in value]
+    raise AssertionError(spec.kind)  # pragma: no cover - schema typo
+
+
+def _validated_tables(data: Mapping[str, Any], file: str) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for table, content in data.items():
+        if table not in SCHEMA:
+            raise ConfigError("unknown table", file=file, key=table, allowed=", ".join(f"[{t}]" for t in SCHEMA))
+        if not isinstance(content, Mapping):
+            raise ConfigError("must be a table", file=file, key=table, value=content, allowed=f"[{table}]")
+        keys = SCHEMA[table]
+        checked: dict[str, Any] = {}
+        for key, value in content.items():
+            if key not in keys:
+                raise ConfigError("unknown key", file=file, key=f"{table}.{key}", value=value,
+                                  allowed=", ".join(sorted(keys)))
+            checked[key] = _check_value(file, table, key, keys[key], value)
+        out[table] = checked
+    return out
+
+
+def _rebased(exc: ConfigError, file: str, table: str, rename: Mapping[str, str] | None = None) -> ConfigError:
+    """The same error, naming the session file and the session-file key (``table.key``)."""
+    short = (exc.key or "").split(".")[-1]
+    inverse = {v: k for k, v in (rename or {}).items()}
+    key = f"{table}.{inverse.get(short, short)}" if short else table
+    return ConfigError(config_message(exc), file=file, key=key, value=exc.value, allowed=exc.allowed)
+
+
+def _build(cls: type, values: Mapping[str, Any], file: str, table: str,
+           rename: Mapping[str, str] | None = None) -> Any:
+    try:
+        return cls(**values)
+    except ConfigError as exc:
+        raise _rebased(exc, file, table, rename) from exc
+
+
+def session_from_mapping(data: Mapping[str, Any], *, file: str | Path | None = None,
+                         base_dir: str | Path | None = None) -> Session:
+    """Validate a parsed session mapping (the TOML tables) into a :class:`Session`.
+
+    Parameters
+    ----------
+    data : mapping
+        Tables as in the module docstring.
+    file : path, optional
+        The session file, named in errors and used as the base for the rig path.
+    base_dir : path, optional
+        Base directory of a relative rig path (default: the session file's directory, else the cwd).
+
+    Raises
+    ------
+    ConfigError
+        Naming the file, the key, the value and what is allowed.
+    """
+    where = str(file) if file is not None else "<session>"
+    tables = _validated_tables(data, where)
+    sess = tables.get("session", {})
+    if "rig" not in sess:
+        raise ConfigError("missing required key", file=where, key="session.rig",
+                          allowed="the rig file to use, relative to the session file (e.g. rigs/sim.toml)")
+    base = Path(base_dir) if base_dir is not None else (Path(file).resolve().parent if file else Path.cwd())
+    rig_path = Path(sess["rig"])
+    rig_path = (rig_path if rig_path.is_absolute() else base / rig_path).resolve()
+    if not rig_path.is_file():
+        raise ConfigError("rig file not found", file=where, key="session.rig", value=sess["rig"],
+                          allowed=f"an existing rig file (looked for {rig_path})")
+    seed = sess.get("seed")
+    if seed is not None and seed < 0:
+        raise ConfigError("seed must be >= 0", file=where, key="session.seed", value=seed, allowed="an integer >= 0")
+
+    points = tables.get("points", {})
+    if "x_m" in points and ("count" in points or "length_m" in points):
+        raise ConfigError("give either x_m or count/length_m, not both", file=where, key="points.x_m",
+                          value=points["x_m"], allowed="x_m alone, or count and length_m")
+    if "x_m" in points:
+        xs = tuple(points["x_m"])
+    else:
+        try:
+            xs = equally_spaced_points(points.get("count", 20), points.get("length_m", STRIP_LENGTH_M))
+        except ConfigError as exc:
+            raise _rebased(exc, where, "points") from exc
+
+    tension = tables.get("tension", {})
+    excitation = _build(ChirpSpec, tables.get("excitation", {}), where, "excitation")
+    acquisition = _build(AcquisitionSettings, tables.get("acquisition", {}), where, "acquisition")
+    quality_values = dict(tables.get("quality", {}))
+    for src, dst in (("tolerance_N", "tension_tolerance_N"), ("max_drift_N", "max_tension_drift_N")):
+        if src in tension:
+            quality_values[dst] = tension[src]
+    if "band_Hz" in quality_values:
+        quality_values["band_Hz"] = tuple(quality_values["band_Hz"])
+    tension_keys = {"tolerance_N": "tension_tolerance_N", "max_drift_N": "max_tension_drift_N"}
+    try:
+        quality = QualityGate(**quality_values)
+    except ConfigError as exc:
+        short = (exc.key or "").split(".")[-1]
+        raise _rebased(exc, where, "tension" if short in tension_keys.values() else "quality",
+                       tension_keys if short in tension_keys.values() else None) from exc
+    plan_values: dict[str, Any] = {"x_m": xs, "tensions_N": tuple(tension.get("nominal_N", [10.5])),
+                                   "excitation": excitation, "acquisition": acquisition, "quality": quality,
+                                   "home_stage": tables.get("scan", {}).get("home_stage", True)}
+    if "settle_s" in tension:
+        plan_values["tension_settle_s"] = tension["settle_s"]
+    try:
+        plan = ScanPlan(**plan_values)
+    except ConfigError as exc:
+        # ScanPlan names its keys the session-file way already (points.x_m, tension.nominal_N, quality.band_Hz)
+        raise ConfigError(config_message(exc), file=where, key=exc.key, value=exc.value, allowed=exc.allowed) from exc
+
+    name = sess.get("name") or (Path(file).stem if file else "session")
+    output_dir = Path(sess.get("output_dir", "runs"))
+    config = {"session": {"name": name, "description": sess.get("description", ""), "rig": str(rig_path),
+                          "seed": seed, "output_dir": str(output_dir),
+                          "file": str(Path(file).resolve()) if file else None},
+              "plan": plan.as_dict(), "tables": {t: dict(v) for t, v in tables.items()}}
+    return Session(name=name, description=sess.get("description", ""), path=Path(file).resolve() if file else None,
+                   rig_path=rig_path, seed=seed, output_dir=output_dir, plan=plan, config=config)
+
+
+def load_session(path: str | Path) -> Session:
+    """Read and validate a session TOML file (see the module docstring for its keys).
+
+    Raises
+    ------
+    ConfigError
+        Unreadable file, bad TOML, unknown table or key, wrong type, value out of range, missing rig file.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read session file: {exc.strerror}", file=str(p)) from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"not valid TOML: {exc}", file=str(p)) from exc
+    return session_from_mapping(data, file=p)
+
+
+def session_from_archive_config(config: Mapping[str, Any], *, archive_dir: str | Path) -> Session:
+    """Rebuild the Session an archive was recorded with (its ``session_config``), for ``--resume``."""
+    try:
+        tables = config["tables"]
+        rig = config["session"]["rig"]
+    except (KeyError, TypeError):
+        raise ConfigError("the archive's session_config was not written by labstand run", file=str(archive_dir),
+                          key="session_config", allowed="an archive created by `labstand run`") from None
+    data = {t: dict(v) for t, v in tables.items()}
+    data.setdefault("session", {})["rig"] = rig
+    original = config["session"].get("file")
+    return session_from_mapping(data, file=original or Path(archive_dir) / "session.json",
+                                base_dir=Path(rig).parent)
