@@ -1,0 +1,132 @@
+"""The LQR part of the report (paper Figures 9 and 10), drawn when :mod:`labstand.control` is there.
+
+The controller is designed on the FE model of the first measured block's tension (the strip the
+session measured), and the full-order model's response to the paper's initial disturbance is shown
+open- and closed-loop, with the control voltage. A sensor ranking is shown when the control
+package offers one (``rank_sensors``).
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import math
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from labstand.archive import SessionArchive
+from labstand.errors import LabstandError
+from labstand.model import StripModel
+from labstand.report import modal, plots
+from labstand.report.page import Page, Table
+
+log = logging.getLogger(__name__)
+
+#: Record simulated for the figures: long enough for the closed loop to settle (paper: 0.15 s) [s].
+RECORD_S = 1.0
+FS_HZ = 4000.0
+#: Control is designed on a coarser mesh: the full-order plant has 2 n_dof states.
+CONTROL_ELEMENTS = 64
+#: What can go wrong inside a control package whose interface is still moving.
+_CONTROL_ERRORS = (LabstandError, ValueError, ArithmeticError, np.linalg.LinAlgError, TypeError, AttributeError)
+
+
+def _import(name: str) -> tuple[ModuleType | None, str]:
+    try:
+        return importlib.import_module(name), ""
+    except ImportError as exc:
+        return None, f"{name} is not importable ({exc})"
+
+
+def _session_tension_N(archive: SessionArchive) -> float:
+    for block in archive.blocks():
+        summaries = archive.point_summaries(block)
+        values = [float(s[k]) for s in summaries for k in ("tension_before_N", "tension_after_N")
+                  if isinstance(s.get(k), (int, float)) and math.isfinite(float(s[k]))]
+        if values:
+            return float(np.mean(values))
+    return float(archive.plan.tensions_N[0])
+
+
+def add_control_section(page: Page, archive: SessionArchive, out_dir: Path, *, n_elements: int) -> None:
+    """Append the LQR section (or a note saying why there is none)."""
+    page.heading("LQR control (FE model of the measured strip)")
+    lqr, why_lqr = _import("labstand.control.lqr")
+    sim, why_sim = _import("labstand.control.simulate")
+    if lqr is None or sim is None:
+        page.note(f"No LQR figures: {why_lqr or why_sim}.")
+        return
+    tension_N = _session_tension_N(archive)
+    model = StripModel(modal.design_for(tension_N, archive.metadata.session_config),
+                       min(n_elements, CONTROL_ELEMENTS))
+    try:
+        design = lqr.design_lqr(model)
+        open_loop = sim.simulate_disturbance(model, None, t_end_s=RECORD_S, fs_Hz=FS_HZ)
+        closed_loop = sim.simulate_disturbance(model, design, t_end_s=RECORD_S, fs_Hz=FS_HZ)
+    except _CONTROL_ERRORS as exc:
+        log.warning("LQR section skipped: %s", exc)
+        page.note(f"No LQR figures: the control package failed ({type(exc).__name__}: {exc}).")
+        return
+    weights = getattr(design, "weights", None)
+    page.paragraph(f"LQR designed by labstand.control on the {getattr(design, 'n_modes', '?')}-mode model at "
+                   f"T = {tension_N:.2f} N ({model.n_elements} elements), weights {weights}; response of the "
+                   f"full-order model to the paper's initial displacement, zero velocity.")
+    length = model.design.length_m
+    picks = [length / 6.0, length / 2.0]
+    cols = [int(np.argmin(np.abs(open_loop.x_m - x))) for x in picks]
+    peak_mm = 1e3 * max(np.abs(open_loop.displacement_m).max(), 1e-30)
+    for sim_result, tag, fig_no in ((open_loop, "uncontrolled", 9), (closed_loop, "controlled", 10)):
+        curves = [(f"x = {100 * sim_result.x_m[c]:.1f} cm", 1e3 * sim_result.displacement_m[c]) for c in cols]
+        curves.append(("max over x of |w|", 1e3 * sim_result.envelope_m))
+        fig = plots.time_series(sim_result.t_s, curves, f"{tag.capitalize()} response w(x, t) [mm]",
+                                "displacement w [mm]")
+        fig.axes[0].set_ylim(-1.1 * peak_mm, 1.1 * peak_mm)
+        name = plots.save(fig, out_dir, f"lqr_{tag}.png")
+        page.figure(name, f"{tag.capitalize()} response of the strip (paper Figure {fig_no}).")
+    name = plots.save(plots.time_series(closed_loop.t_s, [("u(t)", closed_loop.voltage_V)],
+                                        "Control voltage at the PZT [V]", "PZT voltage [V]"),
+                      out_dir, "lqr_voltage.png")
+    page.figure(name, "PZT voltage the LQR controller commands.")
+
+    def _settle(value: Any) -> str:
+        return "not within the record" if value is None else f"{1e3 * float(value):.1f} ms"
+
+    page.table(Table(headers=("quantity", "uncontrolled", "controlled"), rows=(
+        ("peak |w| [mm]", f"{1e3 * np.abs(open_loop.displacement_m).max():.3f}",
+         f"{1e3 * np.abs(closed_loop.displacement_m).max():.3f}"),
+        ("envelope settling (2 %)", _settle(open_loop.settling_time_envelope_s()),
+         _settle(closed_loop.settling_time_envelope_s())),
+        ("energy settling (1 %)", _settle(open_loop.settling_time_energy_s()),
+         _settle(closed_loop.settling_time_energy_s())),
+        ("peak PZT voltage [V]", "0", f"{closed_loop.peak_voltage_V:.3g}"),
+    )))
+    _sensor_ranking(page, model, out_dir)
+
+
+def _sensor_ranking(page: Page, model: StripModel, out_dir: Path) -> None:
+    func = None
+    for name in ("labstand.control", "labstand.control.sensors", "labstand.control.lqr"):
+        module, _ = _import(name)
+        if module is not None and callable(getattr(module, "rank_sensors", None)):
+            func = getattr(module, "rank_sensors")
+            break
+    if func is None:
+        page.note("No sensor ranking: labstand.control offers no rank_sensors() yet.")
+        return
+    try:
+        ranking = func(model)
+        rows = [(float(getattr(r, "x_m")), float(getattr(r, "score"))) for r in ranking]
+    except _CONTROL_ERRORS as exc:
+        page.note(f"No sensor ranking: rank_sensors() failed or returned an unknown form "
+                  f"({type(exc).__name__}: {exc}).")
+        return
+    if not rows:
+        page.note("rank_sensors() returned no candidate.")
+        return
+    name = plots.save(plots.bars([f"{100 * x:.1f}" for x, _ in rows], np.array([s for _, s in rows]),
+                                 "Sensor ranking: score [1] per candidate position",
+                                 "score [1]", xlabel="sensor x [cm], best first"), out_dir, "lqr_sensors.png")
+    page.figure(name, "Candidate vibrometer positions ranked by labstand.control.")

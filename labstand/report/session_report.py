@@ -1,0 +1,389 @@
+"""``build_report``: the HTML session report of one archive (what a modal engineer looks at first).
+
+Sections, in order: header (what, when, simulated or real, instruments, configuration, software,
+seed, journal); per tension block the FRFs of all points (paper Figure 5), measurement against the
+FE model at x = 8.4 cm and at a chosen point (Figure 6), measured against FE mode shapes with MAC
+(Figures 7/8); the frequency table over the tension sweep (Table 2); tension readings over the
+session; point status and quality; the LQR design when :mod:`labstand.control` offers one.
+Parts whose inputs are absent get a visible note instead of a figure; nothing here raises on
+missing data except an archive that cannot be opened at all.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import logging
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from labstand.archive import ArchiveError, FrfMatrix, SessionArchive
+from labstand.errors import DataFormatError
+from labstand.model import StripModel
+from labstand.model.paper import paper_frequencies
+from labstand.report import modal, optional, plots
+from labstand.report.control_section import add_control_section
+from labstand.report.page import Page, Table
+
+log = logging.getLogger(__name__)
+
+#: Where the paper compares measurement and model (Figure 6) [m].
+PAPER_POINT_X_M = 0.084
+N_MODES = 3
+REPORT_FILE = "index.html"
+
+
+@dataclass(frozen=True)
+class BlockModes:
+    """The first modes of one block as the report identified them.
+
+    Attributes
+    ----------
+    block : str
+    tension_N : float
+        Tension the FE model was evaluated at (mean load-cell reading, else nominal) [N].
+    measured_f_Hz : ndarray, shape (n,)
+    fe_f_Hz : ndarray, shape (N_MODES,)
+    mac_diagonal : ndarray, shape (n,)
+    method : str
+    """
+
+    block: str
+    tension_N: float
+    measured_f_Hz: np.ndarray
+    fe_f_Hz: np.ndarray
+    mac_diagonal: np.ndarray
+    method: str
+
+
+def _fmt(value: Any, digits: int = 4) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, float):
+        return "—" if math.isnan(value) else f"{value:.{digits}g}"
+    return str(value)
+
+
+def _block_tension_N(summaries: Sequence[dict[str, Any]], nominal_N: float) -> float:
+    readings = [float(s[k]) for s in summaries for k in ("tension_before_N", "tension_after_N")
+                if isinstance(s.get(k), (int, float)) and math.isfinite(float(s[k]))]
+    return float(np.mean(readings)) if readings else float(nominal_N)
+
+
+def _header(page: Page, archive: SessionArchive) -> None:
+    meta = archive.metadata
+    events = archive.events()
+    page.heading("Session")
+    n_done = {b: len(archive.completed_points(b)) for b in archive.blocks()}
+    mode = "SIMULATED rig (no hardware)" if meta.simulated else "real instruments"
+    page.paragraph(f"Scanning-vibrometer modal test of the tensioned Kapton strip driven by the PZT bimorph: "
+                   f"{len(meta.plan.x_m)} planned points × {len(meta.plan.tensions_N)} tension block(s), "
+                   f"{mode}.")
+    software = meta.software.get("distributions", {}) if isinstance(meta.software, dict) else {}
+    versions = ", ".join(f"{k} {v}" for k, v in sorted(software.items()) if v)
+    page.definitions([
+        ("archive", str(archive.directory)),
+        ("started (UTC)", meta.created_utc.isoformat(timespec="seconds")),
+        ("session status", archive.status),
+        ("simulated", "yes" if meta.simulated else "no"),
+        ("seed", _fmt(meta.seed)),
+        ("planned points x [cm]", ", ".join(f"{100 * x:.1f}" for x in meta.plan.x_m)),
+        ("tension blocks", ", ".join(f"{b} ({t:g} N): {n_done[b]}/{len(meta.plan.x_m)} points"
+                                     for b, t in zip(meta.plan.block_names, meta.plan.tensions_N))),
+        ("labstand", meta.labstand_version),
+        ("python", str(meta.software.get("python", "—")).split()[0] if meta.software else "—"),
+        ("software", versions or "—"),
+        ("host", f"{meta.host.get('hostname', '—')} ({meta.host.get('platform', '—')})"),
+        ("report written (UTC)", _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")),
+    ])
+    page.heading("Instruments", 3)
+    if meta.identities:
+        page.table(Table(headers=("role", "identity"), rows=tuple(sorted((str(k), str(v))
+                                                                        for k, v in meta.identities.items()))))
+    else:
+        page.note("The archive records no instrument identities.")
+    page.heading("Configuration", 3)
+    for title, config in (("session configuration", meta.session_config), ("rig configuration", meta.rig_config),
+                          ("plan details", meta.plan.details)):
+        text = json.dumps(config, indent=1, sort_keys=True, default=str)
+        page.paragraph(f"{title}: {text if len(text) < 4000 else text[:4000] + ' … (truncated; see session.json)'}")
+    notable = [e for e in events if e.get("kind") in ("interruption", "resume", "session_end", "note")]
+    if notable:
+        page.heading("Journal", 3)
+        page.table(Table(headers=("time (UTC)", "event", "details"), rows=tuple(
+            (str(e.get("time_utc", "")), str(e["kind"]),
+             ", ".join(f"{k}={v}" for k, v in e.items() if k not in ("kind", "time_utc"))) for e in notable)))
+
+
+def _pick_point(matrix: FrfMatrix, x_m: float) -> int:
+    return int(np.argmin(np.abs(matrix.x_m - x_m)))
+
+
+def _band_max_Hz(matrix: FrfMatrix, fe_f_Hz: np.ndarray, f_max_Hz: float | None) -> float:
+    """Plot band: the caller's, else 1.3 × the FE third mode (the paper shows 0–325 Hz), within the axis."""
+    top = float(matrix.f_Hz[-1])
+    if f_max_Hz is not None:
+        return min(float(f_max_Hz), top)
+    return min(1.3 * float(fe_f_Hz[-1]), top)
+
+
+def _block_section(page: Page, archive: SessionArchive, block: str, out_dir: Path, *, point_x_m: float | None,
+                   estimator: str, n_elements: int, f_max_Hz: float | None) -> BlockModes | None:
+    meta = archive.metadata
+    nominal = meta.plan.tension_of(block)
+    page.heading(f"Block {block}: nominal tension {nominal:g} N")
+    summaries = archive.point_summaries(block)
+    if not summaries:
+        page.note(f"Block {block} has no finished point yet: nothing to show.")
+        return None
+    try:
+        matrix = archive.frf_matrix(block, estimator=estimator)
+    except (ArchiveError, DataFormatError) as exc:
+        page.note(f"No FRF figure for block {block}: {exc}")
+        return None
+    pairs = archive.point_frfs(block)
+    reference = str(pairs[0][1].reference)
+    tension_N = _block_tension_N(summaries, nominal)
+    design = modal.design_for(tension_N, meta.session_config)
+    model = StripModel(design, n_elements)
+    fe = model.modes(N_MODES)
+    band_top = _band_max_Hz(matrix, fe.frequencies_Hz, f_max_Hz)
+    labels = [f"x = {100 * x:.1f} cm" for x in matrix.x_m]
+
+    name = plots.save(plots.frf_overlay(
+        matrix.f_Hz, matrix.H, matrix.coherence, labels,
+        f"{block}: {estimator} velocity/drive of all {matrix.H.shape[0]} points, coherence below",
+        f_max_Hz=band_top), out_dir, f"{block}_frf_all.png")
+    page.figure(name, f"FRFs of every usable point of {block} overlaid ({estimator}, referenced to {reference}); "
+                      f"magnitude in dB re 1 (m/s)/V, phase in degrees, coherence (paper Figure 5).")
+
+    scale = modal.drive_scale(reference, meta.rig_config)
+    picks = [("paper", PAPER_POINT_X_M)]
+    if point_x_m is not None:
+        picks.append(("chosen", float(point_x_m)))
+    for tag, wanted in picks:
+        i = _pick_point(matrix, wanted)
+        x = float(matrix.x_m[i])
+        H_model = scale.factor * model.frf(np.array([x]), matrix.f_Hz, drive=scale.drive,
+                                           amplifier_gain=scale.amplifier_gain)[0]
+        name = plots.save(plots.frf_vs_model(
+            matrix.f_Hz, matrix.H[i], matrix.coherence[i], H_model,
+            f"{block}: measured vs FE model at x = {100 * x:.1f} cm (T = {tension_N:.2f} N)",
+            model_label=f"FE model, {n_elements} elements", f_max_Hz=band_top), out_dir, f"{block}_model_{tag}.png")
+        where = "nearest point to the paper's 8.4 cm (Figure 6)" if tag == "paper" else \
+            f"nearest point to the requested x = {100 * wanted:.1f} cm"
+        page.figure(name, f"Measurement against the FE model at x = {100 * x:.1f} cm, {where}. {scale.explanation}.")
+        if abs(x - wanted) > 0.005:
+            page.note(f"No point within 5 mm of x = {100 * wanted:.1f} cm; shown: the nearest, {100 * x:.1f} cm.")
+
+    return _mode_section(page, block, matrix, model, fe.frequencies_Hz, tension_N, band_top, out_dir)
+
+
+def _mode_section(page: Page, block: str, matrix: FrfMatrix, model: StripModel, fe_f_Hz: np.ndarray,
+                  tension_N: float, band_top_Hz: float, out_dir: Path) -> BlockModes | None:
+    if matrix.H.shape[0] < 3:
+        page.note(f"Mode shapes of {block} need at least 3 points with an FRF; {matrix.H.shape[0]} available.")
+        return None
+    peaks = modal.pick_resonances(matrix.f_Hz, matrix.H, N_MODES, f_max_Hz=band_top_Hz)
+    if peaks.size == 0:
+        page.note(f"No resonance peak found in the FRFs of {block} below {band_top_Hz:.0f} Hz: no mode shapes.")
+        return None
+    ident, why = optional.identify(matrix.f_Hz, matrix.H, x_m=matrix.x_m, coherence=matrix.coherence,
+                                   near_Hz=peaks, band_Hz=(max(1.0, 0.5 * float(peaks[0])), band_top_Hz))
+    if ident is not None:
+        measured_f = np.asarray(ident.frequencies_Hz, dtype=float)
+        shapes = np.asarray(ident.shapes, dtype=float)
+        method = ("labstand.fit LSCF poles + LSFD residues (real-rotated), one pole near each peak-picked "
+                  "resonance; damping " + ", ".join(f"{100 * z:.2f} %" for z in ident.damping_ratios))
+    else:
+        page.note(f"{why}; the measured shapes below are peak-picked instead.")
+        picked = modal.quadrature_shapes(matrix.f_Hz, matrix.H, matrix.x_m, peaks)
+        measured_f, shapes, method = picked.f_Hz, picked.shapes, picked.method
+    fe_at_points = model.mode_shapes(matrix.x_m, N_MODES)
+    M = modal.mac(shapes, fe_at_points)
+    aligned = modal.align_shapes(shapes, fe_at_points)
+    x_dense = np.linspace(0.0, model.design.length_m, 400)
+    fe_dense = model.mode_shapes(x_dense, N_MODES)
+    # FE shapes scaled like the measured ones: unit max |.| at the measured points, sign of the data
+    for k in range(N_MODES):
+        peak = np.max(np.abs(fe_at_points[:, k]))
+        if peak > 0:
+            fe_dense[:, k] /= peak
+    n = min(aligned.shape[1], N_MODES)
+    diag = np.array([M[k, k] for k in range(n)])
+    length_m = float(x_dense[-1])
+    name = plots.save(plots.mode_shapes(x_dense, fe_dense, matrix.x_m, aligned[:, :n], fe_f_Hz, measured_f[:n],
+                                        diag, f"{block}: measured vs FE mode shapes (T = {tension_N:.2f} N), "
+                                              f"normalised [1]", length_m=length_m), out_dir, f"{block}_modes.png")
+    page.figure(name, f"First {N_MODES} mode shapes along the strip: FE (lines) and measured (markers), "
+                      f"unit maximum at the measured points (paper Figures 7 and 8). Measured: {method}.")
+    name = plots.save(plots.mac_matrix(M, f"{block}: MAC measured vs FE [1]"), out_dir, f"{block}_mac.png")
+    page.figure(name, "Modal assurance criterion between measured and FE shapes at the measured points.")
+    return BlockModes(block=block, tension_N=tension_N, measured_f_Hz=measured_f[:n],
+                      fe_f_Hz=np.asarray(fe_f_Hz, dtype=float), mac_diagonal=diag, method=method)
+
+
+def _sweep_section(page: Page, results: Sequence[BlockModes], session_config: dict, n_elements: int,
+                   out_dir: Path) -> None:
+    page.heading("Natural frequencies over the tension sweep (Table 2)")
+    if not results:
+        page.note("No block gave natural frequencies, so there is no tension-sweep table.")
+        return
+    paper = paper_frequencies()
+    rows, measured = [], []
+    for r in results:
+        for k in range(r.measured_f_Hz.size):
+            fe = float(r.fe_f_Hz[k])
+            f = float(r.measured_f_Hz[k])
+            ref = [p for p in paper if p.mode == k + 1 and abs(p.tension_N - r.tension_N) <= 0.2]
+            rows.append((r.block, f"{r.tension_N:.2f}", str(k + 1), f"{f:.1f}", f"{fe:.1f}",
+                         f"{100 * (f - fe) / f:+.1f}", f"{r.mac_diagonal[k]:.3f}",
+                         f"{ref[0].experiment_Hz:g}" if ref else "—",
+                         f"{ref[0].paper_model_Hz:g}" if ref and ref[0].paper_model_Hz else "—"))
+            measured.append((r.tension_N, k + 1, f))
+    page.table(Table(headers=("block", "tension [N]", "mode", "measured [Hz]", "FE [Hz]",
+                              "(meas − FE)/meas [%]", "MAC", "paper experiment [Hz]", "paper model [Hz]"),
+                     rows=tuple(rows)))
+    page.paragraph("Tension is the mean load-cell reading of the block; the paper's columns are filled where it "
+                   "reports a tension within 0.2 N. Error sign as in the paper (negative = model high).")
+    tensions = [r.tension_N for r in results] + [p.tension_N for p in paper]
+    grid = np.linspace(min(tensions) - 0.5, max(tensions) + 0.5, 9)
+    curve = np.vstack([StripModel(modal.design_for(t, session_config), min(n_elements, 96)).modes(N_MODES)
+                       .frequencies_Hz for t in grid])
+    name = plots.save(plots.frequency_vs_tension(measured, grid, curve,
+                                                 [(p.tension_N, p.mode, p.experiment_Hz) for p in paper],
+                                                 "Natural frequencies [Hz] against tension [N]"),
+                      out_dir, "tension_sweep.png")
+    page.figure(name, "First three natural frequencies against tension: this session, the paper's Table 2 "
+                      "experiment and this FE model.")
+
+
+def _parse_time(text: Any) -> _dt.datetime | None:
+    try:
+        return _dt.datetime.fromisoformat(str(text))
+    except ValueError:
+        return None
+
+
+def _tension_section(page: Page, archive: SessionArchive, out_dir: Path) -> None:
+    page.heading("Tension readings over the session")
+    start = archive.metadata.created_utc
+    series = []
+    for block in archive.blocks():
+        t_min, values = [], []
+        for s in archive.point_summaries(block):
+            for time_key, value_key in (("started_utc", "tension_before_N"), ("finished_utc", "tension_after_N")):
+                when, value = _parse_time(s.get(time_key)), s.get(value_key)
+                if when is not None and isinstance(value, (int, float)) and math.isfinite(float(value)):
+                    t_min.append((when - start).total_seconds() / 60.0)
+                    values.append(float(value))
+        if values:
+            series.append((block, np.array(t_min), np.array(values), archive.plan.tension_of(block)))
+    if not series:
+        page.note("No load-cell reading is recorded in this archive.")
+        return
+    name = plots.save(plots.tension_history(series, "Load-cell tension [N] during the session"), out_dir,
+                      "tension_history.png")
+    page.figure(name, "Tension read before the first and after the last attempt of every point, against time "
+                      "since the session started; dashed: block nominal.")
+    rows = tuple((b, f"{nom:g}", f"{v.mean():.3f}", f"{v.min():.3f}", f"{v.max():.3f}", f"{v.std():.3f}")
+                 for b, _, v, nom in series)
+    page.table(Table(headers=("block", "nominal [N]", "mean [N]", "min [N]", "max [N]", "std [N]"), rows=rows))
+
+
+def _quality_text(summary: dict[str, Any]) -> str:
+    raw = summary.get("quality_json")
+    try:
+        quality = json.loads(raw) if isinstance(raw, str) and raw else {}
+    except json.JSONDecodeError:
+        return f"unreadable quality_json: {raw!r}"
+    return ", ".join(f"{k}={_fmt(v)}" for k, v in sorted(quality.items())) if isinstance(quality, dict) else str(quality)
+
+
+def _status_section(page: Page, archive: SessionArchive, out_dir: Path) -> None:
+    page.heading("Point status and quality")
+    any_point = False
+    for block in archive.blocks():
+        summaries = archive.point_summaries(block)
+        missing = sorted(set(range(len(archive.plan.x_m))) - {int(s["point_index"]) for s in summaries})
+        if not summaries:
+            page.note(f"{block}: no finished point.")
+            continue
+        any_point = True
+        counts = {st: sum(s.get("status") == st for s in summaries) for st in ("ok", "retried", "failed")}
+        page.heading(f"{block}: {counts['ok']} ok, {counts['retried']} retried, {counts['failed']} failed"
+                     + (f", {len(missing)} not measured" if missing else ""), 3)
+        rows, classes = [], []
+        for s in summaries:
+            status = str(s.get("status"))
+            rows.append((str(s.get("point_index")), f"{100 * float(s.get('x_m', math.nan)):.1f}", status,
+                         _fmt(s.get("retries")), str(s.get("reason") or ""), _fmt(s.get("min_coherence")),
+                         _fmt(s.get("tension_before_N")), _fmt(s.get("tension_after_N")),
+                         _fmt(s.get("vibrometer_range_m_s_per_V")), _quality_text(s)))
+            classes.append(("", "", f"status-{status}", "", "", "", "", "", "", ""))
+        page.table(Table(headers=("point", "x [cm]", "status", "retries", "reason", "min coherence [1]",
+                                  "T before [N]", "T after [N]", "vibrometer range [(m/s)/V]", "quality metrics"),
+                         rows=tuple(rows), cell_classes=tuple(classes)))
+        if missing:
+            page.note(f"{block}: planned points without a file (not measured): {missing}.")
+        name = plots.save(plots.point_quality(np.array([float(s["x_m"]) for s in summaries]),
+                                              np.array([float(s.get("min_coherence", math.nan)) for s in summaries]),
+                                              [str(s.get("status")) for s in summaries],
+                                              np.array([int(s.get("retries", 0)) for s in summaries]),
+                                              f"{block}: minimum coherence [1] and retries [-] per point"),
+                          out_dir, f"{block}_quality.png")
+        page.figure(name, f"Quality gate figures per point of {block}, coloured by status.")
+    if not any_point:
+        page.note("No point has been measured in this session.")
+
+
+def build_report(archive_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None, *,
+                 point_x_m: float | None = None, estimator: str = "H1", n_elements: int = 128,
+                 f_max_Hz: float | None = None) -> Path:
+    """Write the HTML report of a session archive with its PNG figures.
+
+    Parameters
+    ----------
+    archive_dir : path
+        A ``labstand-archive/1`` session directory (may be unfinished or still being written).
+    out_dir : path, optional
+        Directory for ``index.html`` and the figures (created); default ``<archive_dir>/report``.
+    point_x_m : float, optional
+        A second point to compare with the model, besides x = 8.4 cm [m].
+    estimator : {'H1', 'H2'}
+    n_elements : int
+        FE elements for the model curves (128 is converged to plotting accuracy).
+    f_max_Hz : float, optional
+        Upper end of the plotted band [Hz]; default 1.3 × the FE third natural frequency.
+
+    Returns
+    -------
+    Path
+        The written ``index.html``.
+
+    Raises
+    ------
+    DataFormatError
+        If ``archive_dir`` is not a readable archive.
+    """
+    archive = SessionArchive.open(archive_dir)
+    out = Path(out_dir) if out_dir is not None else Path(archive_dir) / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    page = Page(title=f"labstand session report: {Path(archive_dir).resolve().name}")
+    _header(page, archive)
+    results = []
+    for block in archive.blocks():
+        result = _block_section(page, archive, block, out, point_x_m=point_x_m, estimator=estimator,
+                                n_elements=n_elements, f_max_Hz=f_max_Hz)
+        if result is not None:
+            results.append(result)
+    _sweep_section(page, results, archive.metadata.session_config, n_elements, out)
+    _tension_section(page, archive, out)
+    _status_section(page, archive, out)
+    add_control_section(page, archive, out, n_elements=n_elements)
+    return page.write(out / REPORT_FILE)

@@ -1,0 +1,244 @@
+"""The session report builds from a small archive and from reprocessed external data; every image exists;
+the page renders in headless Chromium with no broken image."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import html.parser
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from labstand.archive import ArchivePlan, Attempt, BurstData, FrfData, PointRecord, SessionArchive, block_name
+from labstand.cli import main
+from labstand.model import StripDesign, StripModel
+from labstand.report import build_frf_report, build_report, optional
+
+IMPACT = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "impact_hammer"
+CHROMIUM = Path("/usr/bin/chromium")
+MONITOR_RATIO = 0.01
+X_M = tuple(np.round(np.linspace(0.012, 0.206, 10), 4)) + (0.084,)
+TENSIONS_N = (8.8, 10.5)
+F_HZ = np.arange(0.0, 400.0 + 1e-9, 0.5)
+
+
+class _Images(html.parser.HTMLParser):
+    def __init__(self) -> None:
+        super().__init__()
+        self.src: list[str] = []
+        self.links: list[str] = []
+
+    def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        if tag == "img":
+            self.src.append(attrs.get("src", ""))
+        for key in ("href", "src"):
+            if tag != "img" and attrs.get(key):
+                self.links.append(attrs[key])
+
+
+def _images(page: Path) -> _Images:
+    parser = _Images()
+    parser.feed(page.read_text(encoding="utf-8"))
+    return parser
+
+
+def _attempt(frf: FrfData | None, t0: _dt.datetime, tension_N: float, passed: bool, reason: str = "",
+             min_coherence: float = 0.99) -> Attempt:
+    bursts = BurstData(fs_Hz=2000.0, drive_command_V=np.zeros((1, 16)), drive_monitor_V=np.zeros((1, 16)),
+                       velocity_m_s=np.zeros((1, 16)))
+    return Attempt(bursts=bursts, frf=frf, passed=passed, reason=reason, min_coherence=min_coherence,
+                   tension_before_N=tension_N, tension_after_N=tension_N + 0.01, vibrometer_range_m_s_per_V=0.005,
+                   started_utc=t0, finished_utc=t0 + _dt.timedelta(seconds=20),
+                   quality={"clipped": False, "monitor_error_rel": 0.002})
+
+
+def make_archive(directory: Path, *, seed: int = 3, tensions_N=TENSIONS_N, skip_block: str | None = None) -> Path:
+    """An archive whose FRFs are the FE model's (velocity per monitor volt) with a little noise;
+    in the 10.5 N block point 2 needed a retry and point 5 failed."""
+    rng = np.random.default_rng(seed)
+    plan = ArchivePlan(x_m=X_M, tensions_N=tensions_N, details={"averages": 1})
+    rig = {"amplifier": {"gain": 50.0, "monitor_ratio": MONITOR_RATIO}}
+    with SessionArchive.create(directory, session_config={"note": "report test"}, rig_config=rig, seed=seed,
+                               simulated=True, identities={"vibrometer": "sim OFV-3001", "amplifier": "sim Trek"},
+                               plan=plan) as archive:
+        t0 = _dt.datetime.now(_dt.timezone.utc)
+        for tension in tensions_N:
+            block = block_name(tension)
+            if block == skip_block:
+                continue
+            archive.record_event("block_start", block=block, tension_N=tension)
+            model = StripModel(StripDesign().with_tension(tension), 48)
+            H = model.frf(np.array(X_M), F_HZ, drive="pzt") / MONITOR_RATIO
+            H[:, 0] = 0.0
+            for i, x in enumerate(X_M):
+                noise = 1 + 0.01 * (rng.standard_normal(F_HZ.size) + 1j * rng.standard_normal(F_HZ.size))
+                coh = np.clip(0.995 - 0.02 * rng.random(F_HZ.size), 0, 1)
+                frf = FrfData(f_Hz=F_HZ, H1=H[i] * noise, H2=H[i] * noise, coherence=coh)
+                t_point = t0 + _dt.timedelta(minutes=len(archive.completed_points(block)) + 30 * tensions_N.index(tension))
+                tension_read = tension + 0.05 * rng.standard_normal()
+                if tension == 10.5 and i == 2:
+                    attempts = [_attempt(frf, t_point, tension_read, False, "min coherence 0.71 < 0.90", 0.71),
+                                _attempt(frf, t_point, tension_read, True)]
+                    status, reason = "retried", ""
+                elif tension == 10.5 and i == 5:
+                    attempts = [_attempt(None, t_point, tension_read, False, "vibrometer overrange", float("nan"))]
+                    status, reason = "failed", "vibrometer overrange on every burst"
+                else:
+                    attempts = [_attempt(frf, t_point, tension_read, True)]
+                    status, reason = "ok", ""
+                archive.write_point(PointRecord(block=block, tension_nominal_N=tension, point_index=i, x_m=float(x),
+                                                status=status, reason=reason, attempts=attempts))
+    return directory
+
+
+@pytest.fixture(scope="module")
+def archive_dir(tmp_path_factory) -> Path:
+    return make_archive(tmp_path_factory.mktemp("session") / "S1")
+
+
+@pytest.fixture(scope="module")
+def report(archive_dir, tmp_path_factory) -> Path:
+    return build_report(archive_dir, tmp_path_factory.mktemp("report"), point_x_m=0.15)
+
+
+def test_every_image_exists_is_a_png_and_nothing_else_is_referenced(report):
+    found = _images(report)
+    assert len(found.src) >= 14  # 2 blocks x (FRF, 2 model, modes, MAC, quality) + sweep + tension + LQR
+    for src in found.src:
+        assert "/" not in src and not src.startswith(("http", "data:"))
+        path = report.parent / src
+        assert path.is_file(), src
+        assert path.stat().st_size > 1000
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert found.links == []  # no external stylesheet or script: the page is self-contained
+
+
+def test_page_content(report, archive_dir):
+    text = report.read_text(encoding="utf-8")
+    assert "SIMULATED" in text and "sim OFV-3001" in text and "report test" in text
+    assert "x = 8.4 cm" in text and "x = 15.0 cm" in text
+    assert "vibrometer overrange on every burst" in text
+    assert 'class="status-retried"' in text and 'class="status-failed"' in text
+    assert "T10p50N: 9 ok, 1 retried, 1 failed" in text
+    for name in ("T8p80N_frf_all.png", "T10p50N_modes.png", "T10p50N_mac.png", "tension_sweep.png",
+                 "tension_history.png", "T10p50N_quality.png"):
+        assert f'src="{name}"' in text
+
+
+def _table_rows(text: str, block: str) -> list[list[str]]:
+    rows = []
+    for chunk in text.split("<tr>")[1:]:
+        cells = [c.split("</td>")[0] for c in chunk.split("<td>")[1:]]
+        if cells and cells[0] == block and len(cells) == 9:
+            rows.append(cells)
+    return rows
+
+
+def test_table2_rows_recover_the_model_frequencies_and_shapes(report):
+    text = report.read_text(encoding="utf-8")
+    for tension in TENSIONS_N:
+        rows = _table_rows(text, block_name(tension))
+        assert [r[2] for r in rows] == ["1", "2", "3"]
+        fe = StripModel(StripDesign().with_tension(tension), 128).modes(3).frequencies_Hz
+        for row, f_fe in zip(rows, fe):
+            assert abs(float(row[3]) - f_fe) <= 1.0  # 0.5 Hz lines, 48- vs 128-element model
+            assert float(row[6]) > 0.98  # MAC of measured vs FE shape
+    paper_88 = _table_rows(text, "T8p80N")
+    assert [r[7] for r in paper_88] == ["68", "196", "258"]  # paper Table 2 at 8.8 N
+
+
+def test_peak_picking_fallback_is_said_on_the_page(archive_dir, tmp_path, monkeypatch):
+    monkeypatch.setattr(optional, "identify", lambda *a, **k: (None, "modal identification unavailable: test"))
+    page = build_report(archive_dir, tmp_path)
+    text = page.read_text(encoding="utf-8")
+    assert "modal identification unavailable: test; the measured shapes below are peak-picked" in text
+    assert "quadrature component of the receptance" in text
+    rows = _table_rows(text, "T10p50N")
+    assert len(rows) == 3 and all(float(r[6]) > 0.98 for r in rows)
+
+
+def test_missing_parts_give_notes_not_errors(tmp_path, monkeypatch):
+    directory = make_archive(tmp_path / "S2", tensions_N=(10.5, 12.0), skip_block="T12p00N")
+    monkeypatch.setitem(sys.modules, "labstand.control.lqr", None)  # import now raises ImportError
+    page = build_report(directory, tmp_path / "out")
+    text = page.read_text(encoding="utf-8")
+    assert "Block T12p00N has no finished point yet" in text
+    assert "No LQR figures: labstand.control.lqr is not importable" in text
+    for src in _images(page).src:
+        assert (page.parent / src).stat().st_size > 0
+
+
+def test_cli_report_json(archive_dir, tmp_path, capsys):
+    assert main(["report", str(archive_dir), "--out", str(tmp_path / "r"), "--json", "--f-max", "300"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert Path(result["report"]) == tmp_path / "r" / "index.html"
+    assert "T10p50N_frf_all.png" in result["figures"]
+    assert main(["report", str(tmp_path / "nothing")]) == 1
+    assert "not a labstand session archive" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def impact_report(tmp_path_factory) -> Path:
+    if not IMPACT.is_dir():
+        pytest.skip(f"real data not present at {IMPACT}")
+    from labstand.io import read_npy_records
+    from labstand.signals import reprocess_time_data
+
+    data = read_npy_records(IMPACT, drive_unit="N", response_units=("m/s^2",))
+    estimate = reprocess_time_data(data)
+    return build_frf_report(estimate, tmp_path_factory.mktemp("impact"), "Impact hammer (pyFRF data), H1",
+                            sources=sorted(IMPACT.glob("*.npy")), f_max_Hz=5000.0)
+
+
+def test_external_data_report(impact_report):
+    text = impact_report.read_text(encoding="utf-8")
+    for src in _images(impact_report).src:
+        assert (impact_report.parent / src).stat().st_size > 1000
+    # PROVENANCE.md documents peaks at 900, 2640, ... Hz on 1 Hz lines
+    assert "<td>900.00</td>" in text and "<td>2640.00</td>" in text
+    assert "measurements_1.npy" in text and "rectangular" in text
+
+
+def _render_missing_images(page: Path, tmp_path: Path) -> str:
+    """Load a copy of the page in headless Chromium; return the text the injected probe wrote."""
+    probe = ("<script>window.addEventListener('load', () => { const bad = [...document.images]"
+             ".filter(i => !i.complete || i.naturalWidth === 0).map(i => i.getAttribute('src'));"
+             "document.body.setAttribute('data-probe', 'images=' + document.images.length + ';missing=' + "
+             "bad.join(',')); });</script>")
+    copy = page.parent / "_probe.html"
+    copy.write_text(page.read_text(encoding="utf-8").replace("</body>", probe + "</body>"), encoding="utf-8")
+    cmd = [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+           "--disable-background-networking", "--disable-component-update", "--disable-sync",
+           f"--user-data-dir={tmp_path / 'chromium-profile'}", "--allow-file-access-from-files",
+           "--virtual-time-budget=5000", "--dump-dom", copy.as_uri()]
+    try:
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    finally:
+        copy.unlink()
+    assert done.returncode == 0, done.stderr[-2000:]
+    marker = done.stdout.split('data-probe="', 1)
+    assert len(marker) == 2, f"probe did not run; stderr: {done.stderr[-2000:]}"
+    return marker[1].split('"', 1)[0]
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} not installed (apt-get install -y chromium)")
+def test_pages_render_in_headless_chromium_with_no_missing_image(report, impact_report, tmp_path):
+    for page in (report, impact_report):
+        result = _render_missing_images(page, tmp_path)
+        n = len(_images(page).src)
+        assert result == f"images={n};missing=", result
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} not installed (apt-get install -y chromium)")
+def test_probe_sees_a_broken_image(report, tmp_path):
+    broken = tmp_path / "broken" / "index.html"
+    broken.parent.mkdir()
+    shutil.copy(report.parent / "tension_sweep.png", broken.parent / "tension_sweep.png")
+    broken.write_text('<html><body><img src="tension_sweep.png"><img src="absent.png"></body></html>')
+    assert _render_missing_images(broken, tmp_path) == "images=2;missing=absent.png"
