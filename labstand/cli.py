@@ -19,6 +19,9 @@ COMMAND_MODULES: tuple[str, ...] = (
     "labstand.model.commands",
     "labstand.archive_commands",
     "labstand.hal_commands",
+    "labstand.control_commands",
+    "labstand.report_commands",
+    "labstand.fit_commands",
 )
 
 

@@ -1,0 +1,121 @@
+"""``labstand lqr``: design the bimorph LQR, check it on the full model, simulate, sweep, rank sensors."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+
+import numpy as np
+
+from labstand.control.lqg import DEFAULT_MEASUREMENT_NOISE, DEFAULT_PROCESS_NOISE, DEFAULT_RANK_MODES
+from labstand.control.lqr import DEFAULT_DESIGN_MODES, PAPER_Q1, PAPER_Q2, PAPER_R, LqrWeights
+from labstand.control.study import LqrStudy, StudyConfig, run_study
+
+log = logging.getLogger(__name__)
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def _fmt_s(value: float | None, record_s: float) -> str:
+    return f"> {record_s:g} s" if value is None else f"{value:.3f} s"
+
+
+def _fmt_v(value: float | None) -> str:
+    return "unstable" if value is None else f"{value:.4g} V"
+
+
+def _print_table(study: LqrStudy) -> None:
+    d = study.as_dict()
+    c = study.config
+    rec = c.t_end_s
+    print(f"LQR of the strip at {c.tension_N:g} N: q1={c.weights.q1:g} q2={c.weights.q2:g} "
+          f"r={c.weights.r:g}, {c.n_modes}-mode design, checked on the {c.n_elements}-element full model")
+    print(f"actuator kappa = {d['actuator_moment_per_volt_Nm_per_V']:.3e} N m/V "
+          f"(actuator_scale {c.actuator_scale:g} x Table 1's {d['table1_moment_per_volt_Nm_per_V']:.3e})")
+    print(f"Riccati residual (relative) {d['riccati_residual_rel']:.1e}; full-order closed loop "
+          f"{'STABLE' if d['full_order']['stable'] else 'UNSTABLE'}, max Re = "
+          f"{d['full_order']['max_real_part_1_s']:.4g} 1/s (open loop {d['full_order']['open_loop_max_real_part_1_s']:.4g})")
+    print(f"\n{'mode':>4} {'in design':>9} {'f open [Hz]':>11} {'zeta open':>9} {'f closed [Hz]':>13} "
+          f"{'zeta closed':>11}")
+    for m in study.check.modes:
+        print(f"{m.mode:>4} {'yes' if m.modelled else 'spill':>9} {m.open_frequency_Hz:>11.2f} "
+              f"{m.open_damping_ratio:>9.5f} {m.closed_frequency_Hz:>13.2f} {m.closed_damping_ratio:>11.5f}")
+    print("\nresponse to w(0) = sin(3 pi x/L)/256 (energy: E < 1 % E0; envelope: max|w| < 2 % of initial)")
+    print(f"{'':>12} {'energy':>10} {'envelope':>10} {'peak V':>10}")
+    print(f"{'open loop':>12} {_fmt_s(d['open_loop_settling_time_s'], rec):>10} "
+          f"{_fmt_s(d['open_loop_settling_time_envelope_s'], rec):>10} {'0 V':>10}")
+    print(f"{'closed loop':>12} {_fmt_s(d['settling_time_s'], rec):>10} "
+          f"{_fmt_s(d['settling_time_envelope_s'], rec):>10} {_fmt_v(d['peak_voltage_V']):>10}")
+    print(f"{'paper':>12} {d['paper']['settling_time_s']:>8.2f} s {'':>10} {d['paper']['peak_voltage_V']:>8.0f} V")
+    print("The paper's 0.15 s / 40 V are NOT reproduced with Table 1's kappa; the sweeps show what it takes.")
+    for title, rows, key in (("actuator scale (r fixed)", study.sweep_actuator, "actuator_scale"),
+                             ("r (actuator scale fixed)", study.sweep_r, "r")):
+        if not rows:
+            continue
+        print(f"\nsweep over {title}")
+        print(f"{key:>14} {'kappa [N m/V]':>13} {'stable':>6} {'energy':>10} {'envelope':>10} {'peak V':>10}")
+        for p in rows:
+            print(f"{getattr(p, key):>14.3g} {p.moment_per_volt_Nm_per_V:>13.3e} {str(p.stable):>6} "
+                  f"{_fmt_s(p.settling_time_energy_s, rec):>10} {_fmt_s(p.settling_time_envelope_s, rec):>10} "
+                  f"{_fmt_v(p.peak_voltage_V):>10}")
+    lqg = d["lqg"]
+    conv = lqg["estimate_within_1pct_after_s"]
+    print(f"\nLQG from the vibrometer at x = {c.sensor_x_m:g} m: estimate error < 1 % of the modal energy "
+          f"after {_fmt_s(conv, lqg['record_s'])}, final ratio {lqg['final_error_to_modal_energy']:.2e}, "
+          f"peak {lqg['peak_voltage_V']:.4g} V")
+    print(f"\nsensor ranking of the 20 scan points x_i = (i + 1/2) L/20 by the observability Gramian of modes "
+          f"1-{study.ranking.n_modes} (score: worst-case output energy per joule)")
+    print(f"{'rank':>4} {'point':>5} {'x [mm]':>7} {'score [m^2/(s J)]':>18}")
+    for row in d["sensor_ranking"]:
+        print(f"{row['rank']:>4} {row['point_index']:>5} {1e3 * row['x_m']:>7.1f} "
+              f"{row['score_m2_per_s_J']:>18.4g}")
+
+
+def cmd_lqr(args) -> int:
+    config = StudyConfig(weights=LqrWeights(q1=args.q1, q2=args.q2, r=args.r), n_modes=args.modes,
+                         sensor_x_m=args.sensor_x, actuator_scale=args.actuator_scale,
+                         tension_N=args.tension, n_elements=args.elements, t_end_s=args.record,
+                         process_noise=args.process_noise, measurement_noise=args.measurement_noise,
+                         rank_modes=args.rank_modes)
+    rng = None if args.seed is None else np.random.default_rng(args.seed)
+    sweeps = {} if not args.no_sweeps else {"actuator_scales": (), "r_values": ()}
+    study = run_study(config, rng=rng, **sweeps)
+    if args.json:
+        print(json.dumps(study.as_dict(), indent=2))
+    else:
+        _print_table(study)
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("lqr", help="LQR design for the bimorph, closed-loop simulation, LQG, sensors")
+    p.add_argument("--q1", type=float, default=PAPER_Q1, help="strain-energy weight (paper: 100)")
+    p.add_argument("--q2", type=float, default=PAPER_Q2, help="kinetic-energy weight (paper: 1)")
+    p.add_argument("--r", type=float, default=PAPER_R, help="voltage weight [1/V^2] (paper: 0.01)")
+    p.add_argument("--modes", type=_positive_int, default=DEFAULT_DESIGN_MODES,
+                   help=f"modes in the design model ({DEFAULT_DESIGN_MODES})")
+    p.add_argument("--sensor-x", type=float, default=0.084, help="vibrometer point for LQG [m] (0.084)")
+    p.add_argument("--actuator-scale", type=float, default=1.0,
+                   help="factor on Table 1's moment per volt kappa = 3.04e-8 N m/V (1)")
+    p.add_argument("--tension", type=float, default=10.5, help="tension [N] (10.5)")
+    p.add_argument("--elements", type=_positive_int, default=64,
+                   help="elements of the full model the design is checked and simulated on (64)")
+    p.add_argument("--record", type=float, default=6.0, help="simulated record length [s] (6)")
+    p.add_argument("--process-noise", type=float, default=DEFAULT_PROCESS_NOISE,
+                   help=f"modal force noise intensity W [kg m^2/s^3] ({DEFAULT_PROCESS_NOISE:g})")
+    p.add_argument("--measurement-noise", type=float, default=DEFAULT_MEASUREMENT_NOISE,
+                   help=f"velocity noise intensity V [(m/s)^2/Hz] ({DEFAULT_MEASUREMENT_NOISE:g})")
+    p.add_argument("--rank-modes", type=_positive_int, default=DEFAULT_RANK_MODES,
+                   help=f"modes ranked for sensor placement ({DEFAULT_RANK_MODES})")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of the LQG measurement noise (default: noise-free run)")
+    p.add_argument("--no-sweeps", action="store_true",
+                   help="skip the actuator-scale and r sweeps (faster)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_lqr)
