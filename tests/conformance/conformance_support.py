@@ -64,6 +64,7 @@ def fake_bench_provider(path: Path) -> Callable[[str], Any]:
 PROVIDERS = [
     pytest.param(fake_bench_provider(ROOT / "sessions" / "rigs" / "lab.toml"), id="lab-drivers-on-fakes"),
     pytest.param(fake_bench_provider(ROOT / "tests" / "conformance" / "alt_rig.toml"), id="alt-drivers-on-fakes"),
+    pytest.param(rig_file_provider(ROOT / "sessions" / "rigs" / "sim.toml"), id="sim"),
 ]
 
 
