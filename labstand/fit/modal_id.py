@@ -479,8 +479,8 @@ def half_power_damping(f_Hz, H, peak: FRFPeak) -> float:
     Returns NaN when the -3 dB points are not both inside the data.
     """
     f = np.asarray(f_Hz, dtype=float)
-    mag = np.abs(np.asarray(H)).ravel() if np.asarray(H).ndim == 1 else np.sqrt(
-        np.nanmean(np.abs(np.asarray(H)) ** 2, axis=0))
+    Hm = np.abs(np.atleast_2d(np.asarray(H)))
+    mag = np.sqrt(np.mean(Hm ** 2, axis=0))  # NaN lines stay NaN and end the search
     level = mag[peak.index] / np.sqrt(2.0)
     i = peak.index
     lo = i
@@ -489,7 +489,7 @@ def half_power_damping(f_Hz, H, peak: FRFPeak) -> float:
     hi = i
     while hi < mag.size - 1 and mag[hi] > level:
         hi += 1
-    if mag[lo] > level or mag[hi] > level:
+    if not (mag[lo] <= level and mag[hi] <= level):
         return float("nan")
     f_lo = np.interp(level, [mag[lo], mag[lo + 1]], [f[lo], f[lo + 1]])
     f_hi = np.interp(level, [mag[hi], mag[hi - 1]], [f[hi], f[hi - 1]])
@@ -517,7 +517,7 @@ def plot_stabilization(chart: StabilizationChart, *, identified_Hz: Sequence[flo
             label="stable f")
     ax.plot(chart.frequency_Hz[full], chart.order[full], "o", mfc="none", color="tab:red", ms=5,
             label="stable f, zeta, MPF")
-    for f in identified_Hz or ():
+    for f in (() if identified_Hz is None else identified_Hz):
         ax.axvline(f, color="k", lw=0.6, ls=":")
     ax.set_xlabel("frequency [Hz]")
     ax.set_ylabel("model order")

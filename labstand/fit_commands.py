@@ -1,0 +1,135 @@
+"""``labstand fit``: update the FE model on an archive's FRFs, or on a table of natural frequencies."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+from labstand.errors import ConfigError
+
+FREQUENCY_TABLE_PAPER = "paper"
+
+
+def _float_list(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def _band(text: str) -> tuple[float, float]:
+    values = _float_list(text)
+    if len(values) != 2 or not (0 <= values[0] < values[1]):
+        raise argparse.ArgumentTypeError(f"expected F_LO,F_HI in Hz with F_LO < F_HI, got {text!r}")
+    return values[0], values[1]
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "fit", help="fit the FE model to an archive's FRFs or to a natural-frequency table",
+        description="Identify the modes of an archive block (LSCF/LSFD) and update the FE model's free "
+                    "parameters on its FRFs; or, with --frequencies, fit natural frequencies at several "
+                    "tensions (CSV columns tension_N,mode,frequency_Hz; 'paper' = the paper's Table 2).")
+    p.add_argument("archive", nargs="?", help="session archive directory")
+    p.add_argument("--frequencies", metavar="FILE.csv",
+                   help=f"fit a frequency table instead of FRFs ('{FREQUENCY_TABLE_PAPER}' for Table 2)")
+    p.add_argument("--free", default=None,
+                   help="comma-separated parameters to fit (tension, patch_position, patch_mass, "
+                        "patch_stiffness, kv_strip, kv_patch, kv_damping, air_damping, actuator; table "
+                        "fits also tension_scale, tension_offset)")
+    p.add_argument("--band", type=_band, default=None, metavar="F_LO,F_HI", help="FRF fit band [Hz] (5,325)")
+    p.add_argument("--block", default=None, help="archive block (default: the first with points)")
+    p.add_argument("--estimator", choices=("H1", "H2"), default="H1")
+    p.add_argument("--tension-prior", default=None, metavar="loadcell|MEAN,STD",
+                   help="Gaussian prior on tension [N]: the block's load-cell readings, or MEAN,STD")
+    p.add_argument("--calibrate-on", type=_float_list, default=None, metavar="T[,T…]",
+                   help="table fit: tensions [N] whose rows are fitted; the others are predicted")
+    p.add_argument("--elements", type=int, default=64, help="model elements while fitting (64)")
+    p.add_argument("--method", choices=("direct", "modal"), default="direct", help="model FRF method")
+    p.add_argument("--json", action="store_true", help="machine-readable result on stdout")
+    p.set_defaults(func=cmd_fit)
+
+
+def _prior(text: str | None):
+    from labstand.fit.update import TensionPrior
+
+    if text is None or text.lower() == "none":
+        return None
+    if text == "loadcell":
+        return "loadcell"
+    values = _float_list(text)
+    if len(values) != 2:
+        raise ConfigError("tension prior must be 'loadcell' or MEAN,STD in newtons", key="--tension-prior",
+                          value=text)
+    return TensionPrior(values[0], values[1])
+
+
+def _fmt_std(value: float, std: float) -> str:
+    return f"{value:.6g} ± {std:.2g}" if math.isfinite(std) else f"{value:.6g} (exact fit, no std)"
+
+
+def cmd_fit(args) -> int:
+    if args.frequencies:
+        return _fit_table(args)
+    if not args.archive:
+        raise ConfigError("give an ARCHIVE directory or --frequencies FILE.csv", key="archive")
+    from labstand.fit.archive_fit import fit_archive
+    from labstand.fit.update import DEFAULT_BAND_HZ, DEFAULT_FREE
+
+    fit = fit_archive(args.archive, block=args.block, free=args.free or DEFAULT_FREE,
+                      band_Hz=args.band or DEFAULT_BAND_HZ, estimator=args.estimator,
+                      tension_prior=_prior(args.tension_prior), n_elements=args.elements, method=args.method)
+    if args.json:
+        print(json.dumps(fit.as_dict(), indent=2))
+        return 0
+    r = fit.result
+    print(f"fit of {fit.directory} block {fit.block} (nominal {fit.tension_nominal_N:g} N, FRFs per "
+          f"{fit.reference}, x{fit.input_scale:g} to PZT volts) in {r.elapsed_s:.2f} s")
+    print(f"{'parameter':<24} {'value ± std':>26} {'unit':<8} {'start':>10}")
+    for p in r.parameters:
+        flag = "  at bound" if p.at_bound else ""
+        print(f"{p.name:<24} {_fmt_std(p.value, p.std):>26} {p.unit:<8} {p.initial:>10.4g}{flag}")
+    print(f"{'mode':>4} {'f meas [Hz]':>11} {'zeta meas [%]':>13} {'f model [Hz]':>12} {'zeta model [%]':>14} "
+          f"{'error [%]':>9} {'MAC':>6}")
+    for m in r.modes:
+        print(f"{m.mode:>4} {m.frequency_Hz:>11.3f} {100 * m.damping_ratio:>13.3f} {m.model_frequency_Hz:>12.3f} "
+              f"{100 * m.model_damping_ratio:>14.3f} {m.frequency_error_pct:>9.3f} {m.mac:>6.4f}")
+    print(f"residual rms {r.residual_rms_initial:.3g} -> {r.residual_rms:.3g} (sigma {r.sigma:.3g}; "
+          f"{r.n_lines} lines x {r.point_rms.size} points)"
+          + ("; measured FRFs were sign-flipped" if r.polarity_flipped else ""))
+    return 0
+
+
+def _print_table(result, title: str) -> None:
+    print(title)
+    for name, (value, std, unit) in result.parameters.items():
+        print(f"  {name:<24} {_fmt_std(value, std):>28} {unit}")
+    print(f"{'T [N]':>6} {'mode':>4} {'meas [Hz]':>9} {'model [Hz]':>10} {'error [%]':>9}  used for")
+    for row in result.rows:
+        print(f"{row.tension_N:>6g} {row.mode:>4} {row.frequency_Hz:>9.1f} {row.model_Hz:>10.2f} "
+              f"{row.error_pct:>9.2f}  {'calibration' if row.calibration else 'prediction'}")
+    pred = result.worst_error_pct("prediction")
+    print(f"worst error: calibration {result.worst_error_pct('calibration'):.2f} %"
+          + (f", prediction {pred:.2f} %" if math.isfinite(pred) else ""))
+
+
+def _fit_table(args) -> int:
+    from labstand.fit.frequencies import DEFAULT_FREE, fit_frequency_table, paper_table, read_frequency_csv
+    from labstand.model.paper import PAPER_WORST_ERROR_PCT
+
+    entries = paper_table() if args.frequencies == FREQUENCY_TABLE_PAPER else read_frequency_csv(args.frequencies)
+    free = args.free.split(",") if args.free else DEFAULT_FREE
+    result = fit_frequency_table(entries, free=free, calibrate_on=args.calibrate_on, n_elements=args.elements)
+    if args.json:
+        print(json.dumps(result.as_dict(), indent=2))
+        return 0
+    cal = ", ".join(f"{t:g}" for t in result.calibrate_on_N)
+    _print_table(result, f"frequency fit calibrated on {cal} N")
+    if args.calibrate_on is not None:
+        # the second table: the same parameters calibrated on every tension, for comparison
+        print()
+        _print_table(fit_frequency_table(entries, free=free, n_elements=args.elements),
+                     "frequency fit calibrated on all tensions")
+    print(f"(the paper's own model: worst error {PAPER_WORST_ERROR_PCT:g} %)")
+    return 0
