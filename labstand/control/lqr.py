@@ -144,8 +144,8 @@ def design_lqr(model: StripModel, weights: LqrWeights | None = None,
     Raises
     ------
     DesignError
-        if the CARE has no stabilising solution (e.g. ``actuator_scale`` = 0: nothing to control
-        with, though the open loop is stable the solver needs a stabilisable pair and positive Q).
+        if the model has no actuator (no patch, or ``actuator_scale`` = 0: the CARE would return
+        the trivial gain K = 0), or the CARE has no stabilising solution.
     """
     weights = weights if weights is not None else LqrWeights()
     n_modes = int(n_modes)
@@ -154,6 +154,11 @@ def design_lqr(model: StripModel, weights: LqrWeights | None = None,
                           allowed=f"1 .. {model.n_dof - 2} for {model.n_elements} elements")
     ss = model.state_space([0.0], kind="modal", n_modes=n_modes)
     omega, Phi = model.undamped_modes(n_modes)
+    if not np.any(ss.B):
+        raise DesignError("the model has no actuator to control with (no patch or actuator_scale 0)",
+                          key="patch.actuator_scale",
+                          value=None if model.design.patch is None else model.design.patch.actuator_scale,
+                          allowed="a patch with actuator_scale > 0")
     Q = energy_weight_modal(omega, weights.q1, weights.q2)
     R = np.array([[weights.r]])
     try:

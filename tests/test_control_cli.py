@@ -1,0 +1,41 @@
+"""``labstand lqr`` from the command line."""
+
+import json
+
+import pytest
+
+from labstand.cli import main
+
+FAST = ["--elements", "32", "--modes", "6", "--record", "1.5"]
+
+
+def test_lqr_json_keys(capsys):
+    assert main(["lqr", *FAST, "--no-sweeps", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("settling_time_s", "peak_voltage_V", "open_loop_settling_time_s",
+                "closed_loop_damping_ratios", "sensor_ranking", "settling_time_envelope_s",
+                "actuator_moment_per_volt_Nm_per_V", "paper", "full_order", "lqg", "riccati_residual_rel"):
+        assert key in out, key
+    assert len(out["closed_loop_damping_ratios"]) == 6
+    assert len(out["sensor_ranking"]) == 20
+    assert out["actuator_moment_per_volt_Nm_per_V"] == pytest.approx(3.04e-8, rel=1e-2)
+    assert out["paper"] == {"settling_time_s": 0.15, "peak_voltage_V": 40.0,
+                            "weights": {"q1": 100.0, "q2": 1.0, "r": 0.01}}
+    assert out["full_order"]["stable"] is True
+    # Table 1's kappa: the paper's weights ask for millivolts and change nothing
+    assert out["peak_voltage_V"] < 0.1
+    assert out["sweep_r"] == [] and out["sweep_actuator_scale"] == []
+
+
+def test_lqr_table_with_sweeps(capsys):
+    assert main(["lqr", *FAST, "--actuator-scale", "10", "--seed", "1"]) == 0
+    text = capsys.readouterr().out
+    assert "NOT reproduced" in text and "3.043e-07" in text
+    assert "sweep over actuator scale" in text and "sweep over r" in text
+    assert "sensor ranking" in text and text.count("\n") > 40
+
+
+def test_lqr_rejects_bad_input(capsys):
+    assert main(["lqr", "--r", "0", "--no-sweeps"]) == 1
+    assert "'r'" in capsys.readouterr().err
+    assert main(["lqr", "--actuator-scale", "0", "--no-sweeps"]) == 1
