@@ -81,6 +81,20 @@ def find_capability(rig: Any, protocol: type[T], *, prefer_role: str | None = No
     return None
 
 
+def find_clock(rig: Any) -> SettleClock | None:
+    """The rig's own clock: an instrument or shared object that is a :class:`SettleClock`, or has one as
+    its ``clock`` attribute (a simulated world keeps its virtual clock there)."""
+    direct = find_capability(rig, SettleClock)
+    if direct is not None:
+        return direct
+    for candidate in _candidates(rig, None):
+        clock = getattr(candidate, "clock", None)
+        if isinstance(clock, SettleClock):
+            log.debug("settle clock: %s.clock", type(candidate).__name__)
+            return clock
+    return None
+
+
 def rig_is_simulated(rig: Any) -> bool:
     """True when the rig's instruments say they are simulated (attribute ``simulated = True``) or every
     role uses the backend named ``sim``."""

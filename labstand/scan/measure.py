@@ -156,8 +156,14 @@ def gate(plan: ScanPlan, tension_nominal_N: float, bursts: BurstSet, frf: FrfDat
     """Apply the quality gate. Returns (passed, reason, min coherence in band, metrics)."""
     q = plan.quality
     min_coh = min_coherence_in_band(frf.f_Hz, frf.coherence, q.band_Hz)
+    sel = (frf.f_Hz >= q.band_Hz[0]) & (frf.f_Hz <= q.band_Hz[1])
+    gated = min_coh if q.coherence_quantile == 0 or not np.any(sel) else float(
+        np.quantile(frf.coherence[sel], q.coherence_quantile))
     reasons: list[str] = []
-    if not (min_coh >= q.min_coherence):
+    if q.coherence_quantile and not (gated >= q.min_coherence):
+        reasons.append(f"coherence below {q.min_coherence:g} on more than {q.coherence_quantile:.0%} of "
+                       f"{q.band_Hz[0]:g}-{q.band_Hz[1]:g} Hz ({q.coherence_quantile:g}-quantile {gated:.3f})")
+    elif not q.coherence_quantile and not (min_coh >= q.min_coherence):
         worst = frf.f_Hz[(frf.f_Hz >= q.band_Hz[0]) & (frf.f_Hz <= q.band_Hz[1])]
         where = ""
         if worst.size:
@@ -180,7 +186,8 @@ def gate(plan: ScanPlan, tension_nominal_N: float, bursts: BurstSet, frf: FrfDat
         reasons.append(f"amplifier monitor disagrees with gain x input (rel. error up to "
                        f"{max(bursts.monitor_errors):.3g})")
     metrics: dict[str, Any] = {
-        "min_coherence": min_coh, "band_lo_Hz": q.band_Hz[0], "band_hi_Hz": q.band_Hz[1],
+        "min_coherence": min_coh, "coherence_gate_value": gated, "coherence_quantile": q.coherence_quantile,
+        "band_lo_Hz": q.band_Hz[0], "band_hi_Hz": q.band_Hz[1],
         "overrange_bursts": n_over, "clipped": bool(bursts.clipped_channels),
         "clipped_channels": ",".join(bursts.clipped_channels), "tension_drift_N": drift,
         "monitor_ok": bursts.monitor_ok, "monitor_error_rel_max": max(bursts.monitor_errors),

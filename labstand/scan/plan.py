@@ -144,6 +144,10 @@ class QualityGate:
         Require the amplifier's monitor read-back to agree with gain x input (the amplifier's tolerance).
     max_retries : int
         Re-measurements K after a rejected attempt (so at most K + 1 attempts per point).
+    coherence_quantile : float
+        Which coherence over the band is held to ``min_coherence``: 0 (default) the minimum (every line must
+        pass); q > 0 the q-quantile, i.e. a fraction 1 - q of the lines must reach it (tolerates the few
+        lines at antiresonances and nodes where no estimator has signal).
     """
 
     band_Hz: tuple[float, float] = (5.0, 320.0)
@@ -152,8 +156,12 @@ class QualityGate:
     max_tension_drift_N: float = 0.2
     check_monitor: bool = True
     max_retries: int = 2
+    coherence_quantile: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (0.0 <= self.coherence_quantile < 1.0):
+            raise ConfigError("coherence quantile out of range", key="quality.coherence_quantile",
+                              value=self.coherence_quantile, allowed="0 <= q < 1 (0 = the minimum over the band)")
         band = tuple(float(b) for b in self.band_Hz)
         if len(band) != 2 or not (0 <= band[0] < band[1]) or not all(math.isfinite(b) for b in band):
             raise ConfigError("band must be [low, high] with 0 <= low < high", key="quality.band_Hz",
@@ -309,7 +317,9 @@ class ScanPlan:
             f"{ex.burst_fraction:.0%} of the record, tapers {ex.taper_s * 1e3:g} ms",
             f"  acquisition: fs {acq.fs_Hz:g} Hz, record {acq.record_s:g} s ({acq.n_samples} samples, "
             f"{acq.df_Hz:g} Hz lines), settle {acq.settle_s:g} s, window {acq.window}",
-            f"  quality gate: coherence >= {q.min_coherence:g} over {q.band_Hz[0]:g}-{q.band_Hz[1]:g} Hz, "
+            f"  quality gate: coherence >= {q.min_coherence:g} over "
+            + (f"{1 - q.coherence_quantile:.0%} of " if q.coherence_quantile else "")
+            + f"{q.band_Hz[0]:g}-{q.band_Hz[1]:g} Hz, "
             f"no overrange, no clipping, monitor check {'on' if q.check_monitor else 'off'}, "
             f"up to {q.max_retries} re-measure(s)",
             f"  estimated rig time: {self.estimated_duration_s() / 60:.1f} min "

@@ -26,8 +26,7 @@ import numpy as np
 from labstand.archive import ArchivePlan, SessionArchive, block_name, utc_now
 from labstand.errors import ConfigError, InstrumentError
 from labstand.rig import Rig
-from labstand.scan.capabilities import (Reseedable, SettleClock, WallClock, find_capability,
-                                        rig_is_simulated)
+from labstand.scan.capabilities import Reseedable, SettleClock, WallClock, find_capability, find_clock, rig_is_simulated
 from labstand.scan.measure import measure_point
 from labstand.scan.progress import Progress
 from labstand.scan.session import Session, session_from_archive_config
@@ -185,9 +184,10 @@ def run_session(session: Session | None = None, *, out: str | Path | None = None
     with Rig.open(session.rig_path, backends=backends) as rig:
         check = plan.check(rig)  # before anything moves or is energized
         simulated = rig_is_simulated(rig)
-        clock = clock or find_capability(rig, SettleClock) or WallClock()
-        setter = TensionSetter(rig, clock, tolerance_N=plan.quality.tension_tolerance_N, assume=assume_tension,
-                               prompt=prompt, interactive=interactive)
+        clock = clock or find_clock(rig) or WallClock()
+        # a simulated rig has no operator to ask: without a tension actuator it measures at the world's tension
+        setter = TensionSetter(rig, clock, tolerance_N=plan.quality.tension_tolerance_N,
+                               assume=assume_tension or simulated, prompt=prompt, interactive=interactive)
         setter.ensure_possible()
         seedable = find_capability(rig, Reseedable)
         run_seed = session.seed if resume is None else _resume_seed(session.seed, n_resumes)

@@ -42,6 +42,7 @@ Keys (every table optional except ``[session].rig``; defaults are the ScanPlan d
     min_coherence = 0.9
     max_retries = 2
     check_monitor = true
+    coherence_quantile = 0.0         # 0: the minimum over the band must pass; 0.2: 80 % of the lines
 
     [scan]
     home_stage = true
@@ -90,7 +91,8 @@ SCHEMA: dict[str, dict[str, _Key]] = {
     "acquisition": {"fs_Hz": _Key("float"), "record_s": _Key("float"), "averages": _Key("int"),
                     "settle_s": _Key("float"), "window": _Key("str"), "timeout_margin_s": _Key("float")},
     "quality": {"band_Hz": _Key("float_list", "[low, high] in Hz"), "min_coherence": _Key("float", "0 .. 1"),
-                "max_retries": _Key("int", "0 .. 20"), "check_monitor": _Key("bool")},
+                "max_retries": _Key("int", "0 .. 20"), "check_monitor": _Key("bool"),
+                "coherence_quantile": _Key("float", "0 <= q < 1")},
     "scan": {"home_stage": _Key("bool")},
 }
 
