@@ -1,0 +1,122 @@
+"""The simulated world: fidelity of H1 against the true model, determinism, clock, load cell, clipping."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from labstand.signals import ChirpSpec, burst_chirp, estimate_frf
+from sim_backends.config import AmplifierConfig, DaqConfig, LoadCellConfig, VibrometerConfig, WorldConfig
+from sim_backends.roles import SimLoadCell
+from sim_backends.world import SimWorld
+
+FS_HZ = 2048.0
+N = 8 * 2048
+TRUE = WorldConfig(seed=3, tension_N=10.2, leading_edge_m=0.017, actuator_scale=1.2, n_elements=64,
+                   laser_x_m=0.06)
+
+
+def _world(config=TRUE, **parts):
+    parts.setdefault("daq", DaqConfig(monitor_range_V=1.0))
+    world = SimWorld(config, **parts)
+    world.drive = (burst_chirp(ChirpSpec(), FS_HZ, N), FS_HZ)
+    world.drive_armed = True
+    return world
+
+
+def _h1(world, n_bursts):
+    recs = [world.acquire(N, FS_HZ) for _ in range(n_bursts)]
+    pzt = np.array([r["drive_monitor"].samples for r in recs]) / world.amplifier.monitor_ratio
+    vel = np.array([r["velocity"].samples for r in recs]) * world.range_m_s_per_V
+    est = estimate_frf(pzt, vel, FS_HZ)
+    band = (est.f_Hz >= 5.0) & (est.f_Hz <= 320.0)
+    f = est.f_Hz[band]
+    truth = world.model().frf([world.laser_x_m], f, drive="pzt", method="modal")[0]
+    return f, est.H1[0][band] / truth, est.coherence[0][band]
+
+
+def test_h1_matches_true_model_where_coherent():
+    # 40 bursts: at coherence 0.99 the estimator's own scatter is 0.1 dB (1 sigma), so 0.5 dB tests the sim
+    ratio, coh = _h1(_world(vibrometer=VibrometerConfig(noise_density_m_s_per_rtHz=1e-7)), 40)[1:]
+    ok = coh > 0.99
+    assert ok.mean() > 0.5
+    assert np.max(np.abs(20 * np.log10(np.abs(ratio[ok])))) < 0.5
+    assert np.max(np.abs(np.degrees(np.angle(ratio[ok])))) < 5.0
+
+
+def test_noise_free_h1_has_no_bias_and_the_filter_cancels():
+    quiet = dict(vibrometer=VibrometerConfig(noise_density_m_s_per_rtHz=0.0),
+                 amplifier=AmplifierConfig(monitor_noise_V_per_rtHz=0.0), daq=DaqConfig(monitor_range_V=1.0, bits=24))
+    f, ratio, _ = _h1(_world(**quiet), 1)
+    strong = (f > 20) & (f < 320)
+    # at oversample 1 the hold would bias it by -0.7 dB near 320 Hz
+    assert np.max(np.abs(20 * np.log10(np.abs(ratio[strong])))) < 0.3
+    assert np.max(np.abs(np.degrees(np.angle(ratio[strong])))) < 2.0
+
+
+def test_same_seed_same_bits_other_seed_differs():
+    a, b = _world(), _world()
+    ra, rb = a.acquire(N, FS_HZ), b.acquire(N, FS_HZ)
+    for name in ra.names:
+        assert np.array_equal(ra[name].samples, rb[name].samples)
+    c = _world(replace(TRUE, seed=4)).acquire(N, FS_HZ)
+    assert not np.array_equal(ra["velocity"].samples, c["velocity"].samples)
+
+
+def test_virtual_clock_advances_by_burst_time():
+    world = _world()
+    t0 = world.clock.now_s()
+    rec = world.acquire(N, FS_HZ)
+    assert rec.t_start_s == pytest.approx(t0 + world.daq.overhead_s)
+    assert world.clock.now_s() == pytest.approx(t0 + world.daq.overhead_s + N / FS_HZ)
+
+
+def test_load_cell_reads_world_tension_within_noise():
+    cfg = LoadCellConfig(newtons_per_unit=4.4482216, noise_N=0.03, offset_N=0.0)
+    world = SimWorld(TRUE, load_cell=cfg)
+    cell = SimLoadCell(world)
+    n = 400
+    readings = np.array([cell.read_tension_N() for _ in range(n)])
+    assert abs(readings.mean() - world.tension_N()) < 4 * cfg.noise_N / np.sqrt(n)
+    assert readings.std() == pytest.approx(cfg.noise_N, rel=0.15)
+    cell.tare()
+    assert abs(cell.read_tension_N()) < 5 * cfg.noise_N * np.sqrt(2)
+
+
+def test_creep_lowers_tension_and_rebuilds_model_past_threshold():
+    world = SimWorld(replace(TRUE, creep_N=0.2, creep_time_constant_s=300.0, tension_rebuild_threshold_N=0.01))
+    first = world.model()
+    world.clock.advance(1.0)        # ~0.7 mN: below the threshold, same model
+    assert world.model() is first
+    world.clock.advance(600.0)
+    assert world.tension_N() == pytest.approx(10.2 - 0.2 * (1 - np.exp(-601 / 300)))
+    assert world.model() is not first
+    assert world.model_tension_N == pytest.approx(world.tension_N())
+
+
+def test_amplifier_clips_at_output_limit():
+    world = _world(amplifier=AmplifierConfig(output_limit_V=20.0, monitor_noise_V_per_rtHz=0.0))
+    rec = world.acquire(N, FS_HZ)
+    monitor_out_V = rec["drive_monitor"].samples / world.amplifier.monitor_ratio
+    assert world.last_burst["amplifier_clipped"]
+    assert np.max(np.abs(monitor_out_V)) < 20.0 * 1.15  # 25 V wanted, clipped at 20 V (+ filter overshoot)
+    assert np.max(np.abs(monitor_out_V)) > 19.0
+
+
+def test_vibrometer_overrange_clips_and_flags():
+    world = _world(vibrometer=VibrometerConfig(initial_range_mm_s_per_V=5.0, full_scale_V=0.05))
+    rec = world.acquire(N, FS_HZ)
+    assert world.overrange_flag
+    assert world.last_burst["vibrometer_overrange"]
+    assert np.max(np.abs(rec["velocity"].samples)) < 0.05 * 1.25   # clipped at 0.05 V, then the filter's overshoot
+    world.range_m_s_per_V = 1.0
+    world.acquire(N, FS_HZ)
+    assert not world.overrange_flag
+
+
+def test_daq_range_clip_sets_channel_flag():
+    world = _world(daq=DaqConfig(monitor_range_V=0.1))
+    rec = world.acquire(N, FS_HZ)
+    assert rec["drive_monitor"].clipped and not rec["velocity"].clipped
+    assert rec["drive_monitor"].range == (-0.1, 0.1)
+    assert np.max(np.abs(rec["drive_monitor"].samples)) <= 0.1
