@@ -28,6 +28,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="upper end of the plotted band [Hz] (default 1.3 x the FE third mode)")
     parser.add_argument("--elements", type=int, default=128, metavar="N", dest="n_elements",
                         help="FE elements for the model curves (default 128)")
+    parser.add_argument("--no-fit", action="store_true",
+                        help="skip FE model updating (labstand.fit); show the nominal model only")
     parser.add_argument("--json", action="store_true", help="print {'report': path, 'figures': [...]} on stdout")
     parser.set_defaults(func=_run)
 
@@ -43,7 +45,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.n_elements < 8:
         raise ConfigError("too few elements", key="--elements", value=args.n_elements, allowed=">= 8")
     path = build_report(args.archive, args.out, point_x_m=args.point_x_m, estimator=args.estimator,
-                        n_elements=args.n_elements, f_max_Hz=args.f_max_Hz)
+                        n_elements=args.n_elements, f_max_Hz=args.f_max_Hz, fit_model=not args.no_fit)
     figures = sorted(p.name for p in Path(path).parent.glob("*.png"))
     if args.json:
         print(json.dumps({"report": str(path), "figures": figures}))

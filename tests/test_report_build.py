@@ -124,6 +124,7 @@ def test_page_content(report, archive_dir):
     assert "SIMULATED" in text and "sim OFV-3001" in text and "report test" in text
     assert "x = 8.4 cm" in text and "x = 15.0 cm" in text
     assert "vibrometer overrange on every burst" in text
+    assert "T10p50N: FE model updated to the measurement (labstand.fit)" in text and "actuator_scale" in text
     assert 'class="status-retried"' in text and 'class="status-failed"' in text
     assert "T10p50N: 9 ok, 1 retried, 1 failed" in text
     for name in ("T8p80N_frf_all.png", "T10p50N_modes.png", "T10p50N_mac.png", "tension_sweep.png",
@@ -135,7 +136,7 @@ def _table_rows(text: str, block: str) -> list[list[str]]:
     rows = []
     for chunk in text.split("<tr>")[1:]:
         cells = [c.split("</td>")[0] for c in chunk.split("<td>")[1:]]
-        if cells and cells[0] == block and len(cells) == 9:
+        if cells and cells[0] == block and len(cells) == 10:
             rows.append(cells)
     return rows
 
@@ -148,25 +149,33 @@ def test_table2_rows_recover_the_model_frequencies_and_shapes(report):
         fe = StripModel(StripDesign().with_tension(tension), 128).modes(3).frequencies_Hz
         for row, f_fe in zip(rows, fe):
             assert abs(float(row[3]) - f_fe) <= 1.0  # 0.5 Hz lines, 48- vs 128-element model
-            assert float(row[6]) > 0.98  # MAC of measured vs FE shape
+            assert float(row[7]) > 0.98  # MAC of measured vs FE shape
+            assert abs(float(row[6]) - float(row[3])) <= 1.0  # the updated model fits the measurement
     paper_88 = _table_rows(text, "T8p80N")
-    assert [r[7] for r in paper_88] == ["68", "196", "258"]  # paper Table 2 at 8.8 N
+    assert [r[8] for r in paper_88] == ["68", "196", "258"]  # paper Table 2 at 8.8 N
 
 
 def test_peak_picking_fallback_is_said_on_the_page(archive_dir, tmp_path, monkeypatch):
     monkeypatch.setattr(optional, "identify", lambda *a, **k: (None, "modal identification unavailable: test"))
-    page = build_report(archive_dir, tmp_path)
+    page = build_report(archive_dir, tmp_path, fit_model=False)
     text = page.read_text(encoding="utf-8")
     assert "modal identification unavailable: test; the measured shapes below are peak-picked" in text
     assert "quadrature component of the receptance" in text
     rows = _table_rows(text, "T10p50N")
-    assert len(rows) == 3 and all(float(r[6]) > 0.98 for r in rows)
+    assert len(rows) == 3 and all(float(r[7]) > 0.98 for r in rows)
+    assert all(r[6] == "—" for r in rows)  # no model updating asked for
 
 
-def test_missing_parts_give_notes_not_errors(tmp_path, monkeypatch):
-    directory = make_archive(tmp_path / "S2", tensions_N=(10.5, 12.0), skip_block="T12p00N")
+@pytest.fixture(scope="module")
+def half_done_dir(tmp_path_factory) -> Path:
+    """Two blocks planned, the second never measured."""
+    return make_archive(tmp_path_factory.mktemp("half") / "S2", tensions_N=(10.5, 12.0), skip_block="T12p00N")
+
+
+def test_missing_parts_give_notes_not_errors(half_done_dir, tmp_path, monkeypatch):
+    directory = half_done_dir
     monkeypatch.setitem(sys.modules, "labstand.control.lqr", None)  # import now raises ImportError
-    page = build_report(directory, tmp_path / "out")
+    page = build_report(directory, tmp_path / "out", fit_model=False)
     text = page.read_text(encoding="utf-8")
     assert "Block T12p00N has no finished point yet" in text
     assert "No LQR figures: labstand.control.lqr is not importable" in text
@@ -174,8 +183,9 @@ def test_missing_parts_give_notes_not_errors(tmp_path, monkeypatch):
         assert (page.parent / src).stat().st_size > 0
 
 
-def test_cli_report_json(archive_dir, tmp_path, capsys):
-    assert main(["report", str(archive_dir), "--out", str(tmp_path / "r"), "--json", "--f-max", "300"]) == 0
+def test_cli_report_json(half_done_dir, tmp_path, capsys):
+    assert main(["report", str(half_done_dir), "--out", str(tmp_path / "r"), "--json", "--f-max", "300",
+                 "--no-fit"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert Path(result["report"]) == tmp_path / "r" / "index.html"
     assert "T10p50N_frf_all.png" in result["figures"]

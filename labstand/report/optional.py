@@ -50,3 +50,18 @@ def identify(f_Hz: np.ndarray, H: np.ndarray, *, x_m: np.ndarray, coherence: np.
     if getattr(result, "n_modes", 0) == 0:
         return None, "modal identification found no stable pole near the peaks"
     return result, ""
+
+
+def fit_block(archive_dir: Any, block: str) -> tuple[Any | None, str]:
+    """FE model updating of one block by :func:`labstand.fit.archive_fit.fit_archive` (load-cell tension prior).
+
+    Returns ``(ArchiveFit, '')`` or ``(None, reason)``.
+    """
+    func, why = _function(("labstand.fit", "labstand.fit.archive_fit"), "fit_archive")
+    if func is None:
+        return None, f"model updating unavailable: {why}"
+    try:
+        return func(archive_dir, block=block, tension_prior="loadcell"), ""
+    except (LabstandError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        log.warning("model updating of %s failed: %s", block, exc)
+        return None, f"model updating of {block} failed ({type(exc).__name__}: {exc})"

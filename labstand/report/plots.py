@@ -22,7 +22,9 @@ STATUS_COLORS = {"ok": "#1a7f37", "retried": "#e0a800", "failed": "#c62828"}
 def _figure(width_in: float = 9.0, height_in: float = 5.0) -> Figure:
     # fixed margins, not constrained layout: the layout engine costs a second full draw per figure
     fig = Figure(figsize=(width_in, height_in), dpi=90)
-    fig.subplots_adjust(left=0.11, right=0.97, top=0.93, bottom=0.09, hspace=0.22)
+    # margins in inches so that labels fit whatever the figure's size
+    fig.subplots_adjust(left=0.95 / width_in, right=1 - 0.25 / width_in, top=1 - 0.4 / height_in,
+                        bottom=0.6 / height_in, hspace=0.25)
     FigureCanvasAgg(fig)
     return fig
 
@@ -41,6 +43,15 @@ def _db(H: np.ndarray) -> np.ndarray:
     mag = np.abs(H)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(mag > 0, 20.0 * np.log10(mag), np.nan)
+
+
+def _clip_db(ax, level_dB: np.ndarray, span_dB: float = 100.0) -> None:
+    """Keep the dB axis to ``span_dB`` below the highest level: a velocity FRF falls to -inf dB at 0 Hz
+    and would otherwise squeeze the resonances into the top of the panel."""
+    finite = level_dB[np.isfinite(level_dB)]
+    if finite.size:
+        top = float(finite.max())
+        ax.set_ylim(max(float(finite.min()), top - span_dB) - 3.0, top + 5.0)
 
 
 def frf_overlay(f_Hz: np.ndarray, H: np.ndarray, coherence: np.ndarray | None, labels: Sequence[str],
@@ -68,6 +79,7 @@ def frf_overlay(f_Hz: np.ndarray, H: np.ndarray, coherence: np.ndarray | None, l
         if coherence is not None:
             axes[2].plot(f_Hz[band], coherence[i, band], color=colors[i], lw=0.6)
     axes[0].set_ylabel(f"|H| [dB re 1 ({response_unit})/{drive_unit}]")
+    _clip_db(axes[0], _db(H[:, band]))
     axes[0].set_title(title)
     axes[1].set_ylabel("phase [deg]")
     axes[1].set_ylim(-185, 185)
@@ -86,19 +98,23 @@ def frf_overlay(f_Hz: np.ndarray, H: np.ndarray, coherence: np.ndarray | None, l
     return fig
 
 
-def frf_vs_model(f_Hz: np.ndarray, H_meas: np.ndarray, coherence: np.ndarray | None, H_model: np.ndarray,
-                 title: str, *, model_label: str = "FE model", f_max_Hz: float | None = None) -> Figure:
-    """One measured FRF against the model: magnitude [dB re 1 (m/s)/V], phase [deg], coherence (Figure 6)."""
+def frf_vs_model(f_Hz: np.ndarray, H_meas: np.ndarray, coherence: np.ndarray | None,
+                 models: Sequence[tuple[str, np.ndarray]], title: str, *, f_max_Hz: float | None = None) -> Figure:
+    """One measured FRF against model curves ``(label, H)``: magnitude [dB re 1 (m/s)/V], phase [deg],
+    coherence (paper Figure 6)."""
     rows = 3 if coherence is not None else 2
     fig = _figure(9.0, 7.0 if rows == 3 else 5.5)
     axes = fig.subplots(rows, 1, sharex=True, height_ratios=[2, 1, 1][:rows])
     band = np.ones(f_Hz.shape, bool) if f_max_Hz is None else f_Hz <= f_max_Hz
+    styles = [("C3", "--"), ("C2", ":"), ("C4", "-.")]
     axes[0].plot(f_Hz[band], _db(H_meas[band]), color="C0", lw=1.0, label="measured")
-    axes[0].plot(f_Hz[band], _db(H_model[band]), color="C3", lw=1.0, ls="--", label=model_label)
     axes[1].plot(f_Hz[band], np.degrees(np.angle(H_meas[band])), color="C0", lw=0.8)
-    axes[1].plot(f_Hz[band], np.degrees(np.angle(H_model[band])), color="C3", lw=0.8, ls="--")
+    for (label, H_model), (color, ls) in zip(models, styles):
+        axes[0].plot(f_Hz[band], _db(H_model[band]), color=color, lw=1.1, ls=ls, label=label)
+        axes[1].plot(f_Hz[band], np.degrees(np.angle(H_model[band])), color=color, lw=0.9, ls=ls)
     axes[0].set_title(title)
     axes[0].set_ylabel("|H| [dB re 1 (m/s)/V]")
+    _clip_db(axes[0], _db(np.vstack([H_meas[band]] + [H[band] for _, H in models])))
     axes[0].legend(fontsize=8)
     axes[1].set_ylabel("phase [deg]")
     axes[1].set_ylim(-185, 185)

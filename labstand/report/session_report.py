@@ -11,6 +11,7 @@ missing data except an archive that cannot be opened at all.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import json
 import logging
@@ -18,7 +19,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -51,6 +52,8 @@ class BlockModes:
     fe_f_Hz : ndarray, shape (N_MODES,)
     mac_diagonal : ndarray, shape (n,)
     method : str
+    fitted_f_Hz : ndarray, shape (N_MODES,), or None
+        Natural frequencies of the updated model (None without a fit) [Hz].
     """
 
     block: str
@@ -59,6 +62,7 @@ class BlockModes:
     fe_f_Hz: np.ndarray
     mac_diagonal: np.ndarray
     method: str
+    fitted_f_Hz: np.ndarray | None = None
 
 
 def _fmt(value: Any, digits: int = 4) -> str:
@@ -124,16 +128,23 @@ def _pick_point(matrix: FrfMatrix, x_m: float) -> int:
     return int(np.argmin(np.abs(matrix.x_m - x_m)))
 
 
-def _band_max_Hz(matrix: FrfMatrix, fe_f_Hz: np.ndarray, f_max_Hz: float | None) -> float:
-    """Plot band: the caller's, else 1.3 × the FE third mode (the paper shows 0–325 Hz), within the axis."""
+def _band_max_Hz(matrix: FrfMatrix, fe_f_Hz: np.ndarray, f_max_Hz: float | None, details: dict) -> float:
+    """Plot band: the caller's, else the quality gate's band (the paper shows 0–325 Hz) if it covers
+    the FE third mode, else 1.3 × that mode; always within the frequency axis."""
     top = float(matrix.f_Hz[-1])
     if f_max_Hz is not None:
         return min(float(f_max_Hz), top)
+    quality = details.get("quality") if isinstance(details, dict) else None
+    band = quality.get("band_Hz") if isinstance(quality, dict) else None
+    if isinstance(band, (list, tuple)) and len(band) == 2 and isinstance(band[1], (int, float)) \
+            and band[1] > 1.05 * float(fe_f_Hz[-1]):
+        return min(float(band[1]), top)
     return min(1.3 * float(fe_f_Hz[-1]), top)
 
 
 def _block_section(page: Page, archive: SessionArchive, block: str, out_dir: Path, *, point_x_m: float | None,
-                   estimator: str, n_elements: int, f_max_Hz: float | None) -> BlockModes | None:
+                   estimator: str, n_elements: int, f_max_Hz: float | None,
+                   fit_model: bool) -> BlockModes | None:
     meta = archive.metadata
     nominal = meta.plan.tension_of(block)
     page.heading(f"Block {block}: nominal tension {nominal:g} N")
@@ -152,7 +163,8 @@ def _block_section(page: Page, archive: SessionArchive, block: str, out_dir: Pat
     design = modal.design_for(tension_N, meta.session_config)
     model = StripModel(design, n_elements)
     fe = model.modes(N_MODES)
-    band_top = _band_max_Hz(matrix, fe.frequencies_Hz, f_max_Hz)
+    band_top = _band_max_Hz(matrix, fe.frequencies_Hz, f_max_Hz, meta.plan.details)
+    fitted = _fit_section(page, archive, block, n_elements) if fit_model else None
     labels = [f"x = {100 * x:.1f} cm" for x in matrix.x_m]
 
     name = plots.save(plots.frf_overlay(
@@ -171,17 +183,49 @@ def _block_section(page: Page, archive: SessionArchive, block: str, out_dir: Pat
         x = float(matrix.x_m[i])
         H_model = scale.factor * model.frf(np.array([x]), matrix.f_Hz, drive=scale.drive,
                                            amplifier_gain=scale.amplifier_gain)[0]
+        curves = [(f"nominal FE model at T = {tension_N:.2f} N", H_model)]
+        if fitted is not None:
+            curves.append(("updated FE model (labstand.fit)", fitted[1](x)))
         name = plots.save(plots.frf_vs_model(
-            matrix.f_Hz, matrix.H[i], matrix.coherence[i], H_model,
-            f"{block}: measured vs FE model at x = {100 * x:.1f} cm (T = {tension_N:.2f} N)",
-            model_label=f"FE model, {n_elements} elements", f_max_Hz=band_top), out_dir, f"{block}_model_{tag}.png")
+            matrix.f_Hz, matrix.H[i], matrix.coherence[i], curves,
+            f"{block}: measured vs FE model at x = {100 * x:.1f} cm",
+            f_max_Hz=band_top), out_dir, f"{block}_model_{tag}.png")
         where = "nearest point to the paper's 8.4 cm (Figure 6)" if tag == "paper" else \
             f"nearest point to the requested x = {100 * wanted:.1f} cm"
         page.figure(name, f"Measurement against the FE model at x = {100 * x:.1f} cm, {where}. {scale.explanation}.")
         if abs(x - wanted) > 0.005:
             page.note(f"No point within 5 mm of x = {100 * wanted:.1f} cm; shown: the nearest, {100 * x:.1f} cm.")
 
-    return _mode_section(page, block, matrix, model, fe.frequencies_Hz, tension_N, band_top, out_dir)
+    result = _mode_section(page, block, matrix, model, fe.frequencies_Hz, tension_N, band_top, out_dir)
+    if result is not None and fitted is not None:
+        result = dataclasses.replace(result, fitted_f_Hz=fitted[0])
+    return result
+
+
+def _fit_section(page: Page, archive: SessionArchive, block: str,
+                 n_elements: int) -> tuple[np.ndarray, Callable[[float], np.ndarray]] | None:
+    """Model updating of the block; returns (updated natural frequencies [Hz], x_m -> updated FRF in the
+    measurement's units) or None (with a note on the page)."""
+    fit, why = optional.fit_block(archive.directory, block)
+    if fit is None:
+        page.note(f"No updated model for {block}: {why}. The comparison below uses the nominal FE model.")
+        return None
+    result = fit.result
+    page.heading(f"{block}: FE model updated to the measurement (labstand.fit)", 3)
+    page.table(Table(headers=("parameter", "initial", "fitted", "1σ", "unit", "at bound"), rows=tuple(
+        (p.name, f"{p.initial:.5g}", f"{p.value:.5g}", f"{p.std:.2g}", p.unit or "1", "yes" if p.at_bound else "no")
+        for p in result.parameters)))
+    page.paragraph(f"Weighted FRF residual RMS {result.residual_rms_initial:.3g} → {result.residual_rms:.3g} over "
+                   f"{result.n_lines} lines; polarity flipped: {'yes' if result.polarity_flipped else 'no'}; "
+                   f"tension prior from {len(fit.tension_readings_N)} load-cell readings.")
+    updated = StripModel(result.design, n_elements)
+    sign = -1.0 if result.polarity_flipped else 1.0
+    f_Hz = archive.frf_matrix(block).f_Hz
+
+    def frf_at(x_m: float) -> np.ndarray:
+        return sign * fit.input_scale * updated.frf(np.array([x_m]), f_Hz, drive="pzt")[0]
+
+    return updated.modes(N_MODES).frequencies_Hz, frf_at
 
 
 def _mode_section(page: Page, block: str, matrix: FrfMatrix, model: StripModel, fe_f_Hz: np.ndarray,
@@ -241,13 +285,14 @@ def _sweep_section(page: Page, results: Sequence[BlockModes], session_config: di
             fe = float(r.fe_f_Hz[k])
             f = float(r.measured_f_Hz[k])
             ref = [p for p in paper if p.mode == k + 1 and abs(p.tension_N - r.tension_N) <= 0.2]
+            fitted = "—" if r.fitted_f_Hz is None else f"{float(r.fitted_f_Hz[k]):.1f}"
             rows.append((r.block, f"{r.tension_N:.2f}", str(k + 1), f"{f:.1f}", f"{fe:.1f}",
-                         f"{100 * (f - fe) / f:+.1f}", f"{r.mac_diagonal[k]:.3f}",
+                         f"{100 * (f - fe) / f:+.1f}", fitted, f"{r.mac_diagonal[k]:.3f}",
                          f"{ref[0].experiment_Hz:g}" if ref else "—",
                          f"{ref[0].paper_model_Hz:g}" if ref and ref[0].paper_model_Hz else "—"))
             measured.append((r.tension_N, k + 1, f))
     page.table(Table(headers=("block", "tension [N]", "mode", "measured [Hz]", "FE [Hz]",
-                              "(meas − FE)/meas [%]", "MAC", "paper experiment [Hz]", "paper model [Hz]"),
+                              "(meas − FE)/meas [%]", "updated model [Hz]", "MAC", "paper experiment [Hz]", "paper model [Hz]"),
                      rows=tuple(rows)))
     page.paragraph("Tension is the mean load-cell reading of the block; the paper's columns are filled where it "
                    "reports a tension within 0.2 N. Error sign as in the paper (negative = model high).")
@@ -344,7 +389,7 @@ def _status_section(page: Page, archive: SessionArchive, out_dir: Path) -> None:
 
 def build_report(archive_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None, *,
                  point_x_m: float | None = None, estimator: str = "H1", n_elements: int = 128,
-                 f_max_Hz: float | None = None) -> Path:
+                 f_max_Hz: float | None = None, fit_model: bool = True) -> Path:
     """Write the HTML report of a session archive with its PNG figures.
 
     Parameters
@@ -359,7 +404,11 @@ def build_report(archive_dir: str | os.PathLike[str], out_dir: str | os.PathLike
     n_elements : int
         FE elements for the model curves (128 is converged to plotting accuracy).
     f_max_Hz : float, optional
-        Upper end of the plotted band [Hz]; default 1.3 × the FE third natural frequency.
+        Upper end of the plotted band [Hz]; default the quality gate's band, or 1.3 × the FE third
+        natural frequency.
+    fit_model : bool
+        Update the FE model to each block with :mod:`labstand.fit` (a few seconds per block) and
+        show it beside the nominal model.
 
     Returns
     -------
@@ -379,7 +428,7 @@ def build_report(archive_dir: str | os.PathLike[str], out_dir: str | os.PathLike
     results = []
     for block in archive.blocks():
         result = _block_section(page, archive, block, out, point_x_m=point_x_m, estimator=estimator,
-                                n_elements=n_elements, f_max_Hz=f_max_Hz)
+                                n_elements=n_elements, f_max_Hz=f_max_Hz, fit_model=fit_model)
         if result is not None:
             results.append(result)
     _sweep_section(page, results, archive.metadata.session_config, n_elements, out)
