@@ -75,6 +75,9 @@ def test_ranking_puts_points_near_nodes_last(setup):
     assert node[ranking.order[0]] > np.median(node)
     ranked = ranking.ranked()
     assert ranked[0]["rank"] == 1 and ranked[0]["x_m"] == pytest.approx(x[ranking.order[0]])
+    best_first = list(ranking)
+    assert [r.point_index for r in best_first] == ranking.order.tolist()
+    assert best_first[0].score == pytest.approx(ranking.score.max())
 
 
 def test_ranking_of_a_point_on_a_mode_node_is_zero():

@@ -188,6 +188,17 @@ def scan_points_m(length_m: float, n_points: int = N_SCAN_POINTS) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class RankedSensor:
+    """One candidate in ranked order: ``score`` and ``trace`` as in :class:`SensorRanking`."""
+
+    rank: int
+    point_index: int
+    x_m: float
+    score: float
+    trace: float
+
+
+@dataclass(frozen=True)
 class SensorRanking:
     """Candidate sensor points ranked by observability of the first ``n_modes`` modes.
 
@@ -205,6 +216,12 @@ class SensorRanking:
     trace: np.ndarray
     order: np.ndarray
     n_modes: int
+
+    def __iter__(self):
+        """The candidates as :class:`RankedSensor`, best first."""
+        for k, i in enumerate(self.order):
+            yield RankedSensor(rank=k + 1, point_index=int(i), x_m=float(self.x_m[i]),
+                               score=float(self.score[i]), trace=float(self.trace[i]))
 
     def ranked(self) -> list[dict]:
         return [{"rank": k + 1, "point_index": int(i), "x_m": float(self.x_m[i]),
