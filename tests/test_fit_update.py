@@ -1,0 +1,163 @@
+"""FE model updating on synthetic 20-point FRF sets whose truth differs from the nominal model."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from labstand.archive import ArchivePlan, Attempt, BurstData, FrfData, PointRecord, SessionArchive, block_name, utc_now
+from labstand.errors import ConfigError
+from labstand.fit.archive_fit import fit_archive
+from labstand.fit.parameters import ParameterVector, parse_free
+from labstand.fit.update import TensionPrior, fit_frfs
+from labstand.model import StripDesign, StripModel
+
+X_M = np.linspace(0.01, 0.208, 20)
+F_HZ = np.arange(0.0, 400.0001, 0.25)
+NOMINAL = StripDesign()  # 10.5 N, patch at 16 mm, KV 4e3 / 3e5 Pa s
+TRUE = replace(NOMINAL, tension_N=9.4, kv_damping_Pa_s=2 * NOMINAL.kv_damping_Pa_s,
+               patch=replace(NOMINAL.patch, leading_edge_m=0.018,
+                             kv_damping_Pa_s=2 * NOMINAL.patch.kv_damping_Pa_s))
+NOISE_REL = 0.01
+N_AVERAGES = 5
+
+
+def measured(design: StripDesign, *, pzt_volts_per_reference: float = 50.0, seed: int = 3):
+    """'Measured' H1 of the true design (256 elements: finer than the fitting model) with noise."""
+    H = StripModel(design, 256).frf(X_M, F_HZ[1:], drive="amplifier", amplifier_gain=pzt_volts_per_reference)
+    rng = np.random.default_rng(seed)
+    H = H * (1 + NOISE_REL * (rng.standard_normal(H.shape) + 1j * rng.standard_normal(H.shape)) / np.sqrt(2))
+    # the H1 coherence that goes with that scatter over N_AVERAGES averages
+    coh = np.full(H.shape, 1.0 / (1.0 + N_AVERAGES * NOISE_REL ** 2))
+    nan = np.full((X_M.size, 1), np.nan + 0j)
+    return np.hstack([nan, H]), np.hstack([np.zeros((X_M.size, 1)), coh])
+
+
+@pytest.fixture(scope="module")
+def true_frfs():
+    return measured(TRUE)
+
+
+@pytest.fixture(scope="module")
+def fitted(true_frfs):
+    H, coh = true_frfs
+    return fit_frfs(F_HZ, X_M, H, coherence=coh, n_averages=N_AVERAGES, design=NOMINAL,
+                    free=("tension", "patch_position", "kv_damping", "actuator"))
+
+
+def test_true_tension_position_and_damping_are_recovered(fitted):
+    p = {q.name: q for q in fitted.parameters}
+    assert p["tension_N"].initial == 10.5 and p["patch_position_m"].initial == pytest.approx(0.016)
+    assert p["tension_N"].value == pytest.approx(9.4, rel=0.01)
+    assert p["patch_position_m"].value == pytest.approx(0.018, abs=1e-3)
+    assert p["kv_scale"].value == pytest.approx(2.0, rel=0.10)
+    assert p["actuator_scale"].value == pytest.approx(1.0, rel=0.05)
+    assert fitted.design.tension_N == p["tension_N"].value
+    assert fitted.design.patch.kv_damping_Pa_s == pytest.approx(p["kv_scale"].value * 3e5)
+    assert [m.mac for m in fitted.modes] == pytest.approx([1, 1, 1], abs=0.01)
+    assert all(m.mac > 0.99 for m in fitted.modes)
+    assert all(abs(m.frequency_error_pct) < 0.05 for m in fitted.modes)
+    assert [m.model_mode for m in fitted.modes] == [1, 2, 3]
+    assert not fitted.polarity_flipped
+    assert fitted.residual_rms < fitted.residual_rms_initial
+
+
+def test_uncertainties_cover_the_truth(fitted):
+    p = {q.name: q for q in fitted.parameters}
+    assert all(q.std > 0 and np.isfinite(q.std) for q in fitted.parameters)
+    # the weights are in noise units, so sigma ~ 1 and the errors are a few standard deviations at
+    # most (the 64-element fitting model differs from the 256-element truth by ~1e-4 in frequency)
+    assert 0.5 < fitted.sigma < 3.0
+    assert abs(p["tension_N"].value - 9.4) < 0.01 * 9.4
+    assert fitted.covariance.shape == (4, 4)
+    table = fitted.as_dict()
+    assert set(table["parameters"]["tension_N"]) >= {"value", "std", "unit"}
+    assert set(table["modes"][0]) >= {"frequency_Hz", "damping_ratio", "model_frequency_Hz", "mac"}
+    assert len(table["residual"]["point_rms"]) == X_M.size
+
+
+def test_tension_prior_combines_with_the_data(true_frfs):
+    """A prior as informative as the data puts the tension halfway between data and prior."""
+    H, coh = true_frfs
+    kw = dict(coherence=coh, n_averages=N_AVERAGES, design=TRUE.with_tension(10.5), free="tension,actuator",
+              max_nfev=20)
+    alone = fit_frfs(F_HZ, X_M, H, **kw)
+    t_data = alone.parameter("tension_N").value
+    # the data's own information on T, in the units of the prior residual (cov = sigma^2 (J^T J)^-1)
+    sd = alone.parameter("tension_N").std / alone.sigma
+    prior = TensionPrior(t_data + 20 * sd, sd)
+    both = fit_frfs(F_HZ, X_M, H, tension_prior=prior, identification=alone.identification, **kw)
+    assert t_data == pytest.approx(9.4, rel=0.01)
+    assert both.parameter("tension_N").value == pytest.approx(t_data + 10 * sd, abs=2 * sd)
+    assert both.parameter("tension_N").std < alone.parameter("tension_N").std
+
+
+def test_sign_inverted_measurement_is_detected(true_frfs):
+    H, coh = true_frfs
+    res = fit_frfs(F_HZ, X_M, -H, coherence=coh, n_averages=N_AVERAGES, design=NOMINAL.with_tension(9.4),
+                   free="patch_position,actuator", max_nfev=10)
+    assert res.polarity_flipped
+    assert res.parameter("patch_position_m").value == pytest.approx(0.018, abs=1e-3)
+
+
+def test_parameter_names_and_bounds_are_checked():
+    assert parse_free("tension, patch_position,kv_damping") == ("tension_N", "patch_position_m", "kv_scale")
+    with pytest.raises(ConfigError, match="unknown fit parameter") as info:
+        parse_free("tension,stiffness")
+    assert info.value.key == "free" and "patch_stiffness" in info.value.allowed
+    with pytest.raises(ConfigError, match="cannot both be free"):
+        parse_free("kv_scale,kv_strip")
+    with pytest.raises(ConfigError, match="outside the bounds"):
+        ParameterVector(NOMINAL, ("tension_N",), {"tension": (11.0, 12.0)})
+    vec = ParameterVector(NOMINAL, ("tension_N", "patch_stiffness_scale"))
+    theta = vec.to_vector([9.0, 0.5])
+    assert vec.to_values(theta) == pytest.approx([9.0, 0.5])
+    assert vec.design(theta).patch.stiffness_scale == pytest.approx(0.5)
+    # the patch cannot leave the strip
+    assert vec.bounds_phys[0] == (0.5, 60.0)
+    assert ParameterVector(NOMINAL, ("patch_position_m",)).bounds_phys[0][1] == pytest.approx(0.218 - 0.038)
+
+
+def _write_archive(directory, H, coh, tension_N: float, readings_N: tuple[float, float]):
+    plan = ArchivePlan(x_m=tuple(X_M), tensions_N=(tension_N,), details={"averages": N_AVERAGES})
+    block = block_name(tension_N)
+    rig = {"amplifier": {"gain": 50.0, "monitor_ratio": 0.01}}
+    now = utc_now()
+    bursts = BurstData(fs_Hz=1024.0, drive_command_V=np.zeros((1, 4)), drive_monitor_V=np.zeros((1, 4)),
+                       velocity_m_s=np.zeros((1, 4)))
+    with SessionArchive.create(directory, session_config={"name": "fit test"}, rig_config=rig, seed=1,
+                               simulated=True, identities={}, plan=plan) as archive:
+        for i, x in enumerate(X_M):
+            frf = FrfData(f_Hz=F_HZ, H1=H[i], H2=H[i], coherence=coh[i], reference="drive_monitor_V")
+            attempt = Attempt(bursts=bursts, frf=frf, passed=True, reason="", min_coherence=float(coh[i, 1:].min()),
+                              tension_before_N=readings_N[0], tension_after_N=readings_N[1],
+                              vibrometer_range_m_s_per_V=0.005, started_utc=now, finished_utc=now)
+            archive.write_point(PointRecord(block, tension_N, i, float(x), "ok", "", (attempt,)))
+    return block
+
+
+def test_archive_block_is_fitted_from_its_nominal_tension(tmp_path):
+    # FRFs per monitor volt: the monitor gives 0.01 V per PZT volt, so H = 100 x H per PZT volt
+    truth = replace(TRUE, tension_N=9.0)  # 9.5 N nominal block, 9.0 N real
+    H, coh = measured(truth, pzt_volts_per_reference=100.0, seed=5)
+    block = _write_archive(tmp_path / "s", H, coh, tension_N=9.5, readings_N=(9.02, 8.98))
+    fit = fit_archive(tmp_path / "s", free="tension,patch_position,actuator", tension_prior="loadcell",
+                      design=replace(truth, tension_N=9.5, patch=replace(truth.patch, leading_edge_m=0.016)))
+    assert fit.block == block and fit.tension_nominal_N == 9.5
+    assert fit.reference == "drive_monitor_V" and fit.input_scale == pytest.approx(100.0)
+    r = fit.result
+    assert r.parameter("tension_N").initial == 9.5
+    assert r.parameter("tension_N").value == pytest.approx(9.0, rel=0.01)
+    assert r.parameter("patch_position_m").value == pytest.approx(0.018, abs=1e-3)
+    assert r.parameter("actuator_scale").value == pytest.approx(1.0, rel=0.05)
+    assert all(m.mac > 0.99 for m in r.modes)
+    assert fit.tension_readings_N == (9.02, 8.98) * X_M.size
+    assert fit.as_dict()["block"] == block
+    # the default nominal model is StripDesign() at the block's nominal tension
+    default = fit_archive(tmp_path / "s", free="actuator", max_nfev=5).result
+    scale = default.parameter("actuator_scale").value
+    assert default.design == StripDesign(tension_N=9.5, patch=replace(StripDesign().patch, actuator_scale=scale))
+    with pytest.raises(ConfigError, match="no such block"):
+        fit_archive(tmp_path / "s", block="T1p00N")
