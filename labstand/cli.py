@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "labstand.control_commands",
     "labstand.report_commands",
     "labstand.fit_commands",
+    "labstand.run_commands",
 )
 
 

@@ -1,0 +1,133 @@
+"""``labstand run SESSION`` (measure, archive, resume) and ``labstand reprocess SOURCE`` (offline FRFs)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    run = subparsers.add_parser(
+        "run", help="run a session file: scan every point, H1 at each, archive every sample",
+        description="Run a session (sessions/*.toml) on the rig it names. Nothing moves before the plan is "
+                    "checked against the rig's limits. Ctrl-C, an instrument fault or a kill leave the drive "
+                    "at 0 V and the finished points archived; continue with --resume DIR.")
+    run.add_argument("session", metavar="SESSION", nargs="?",
+                     help="session TOML file (optional with --resume: the archived session is used)")
+    run.add_argument("--out", metavar="DIR", help="archive directory (default <output_dir>/<name>_<UTC time>)")
+    run.add_argument("--resume", metavar="DIR", help="continue this archive at its first unfinished point")
+    run.add_argument("--json", action="store_true",
+                     help='print {"archive", "simulated", "points": [{"x_m", "status", "min_coherence", '
+                          '"retries", "tension_N"}, ...]} on stdout')
+    run.add_argument("--yes", "--assume-tension", dest="assume_tension", action="store_true",
+                     help="do not prompt the operator to set the tension: measure at the tension on the strip "
+                          "(it must be within the block's tolerance)")
+    run.add_argument("--quiet", action="store_true", help="no progress line on stderr")
+    run.add_argument("--plan", action="store_true", help="print the plan and exit (nothing is opened)")
+    run.add_argument("--no-report", action="store_true",
+                     help="do not build the session report afterwards (accepted; the report step is not "
+                          "part of `run` yet)")
+    run.set_defaults(func=run_command)
+
+    rep = subparsers.add_parser(
+        "reprocess", help="recompute FRFs from an archive's raw bursts or from external time data",
+        description="H1/H2/coherence from a session archive (every finished point's selected attempt) or from "
+                    "time data: .npy (row 0 time, row 1 drive, then responses), .csv, UFF 58 (.uff/.unv).")
+    rep.add_argument("source", metavar="SOURCE", help="archive directory, .npy/.csv file or directory, .uff file")
+    rep.add_argument("--estimator", choices=("H1", "H2"), default="H1")
+    rep.add_argument("--window", default="rectangular",
+                     help="rectangular (default), hann, exponential:<end>, force:<fraction>, or 'force:0.05,"
+                          "exponential:0.1'")
+    rep.add_argument("--averages", type=int, metavar="N", help="use the first N bursts/records (default all)")
+    rep.add_argument("--drive-channel", type=int, metavar="I", help="response channel to use as the drive (UFF)")
+    rep.add_argument("--nperseg", type=int, metavar="N", help="Welch segment length for continuous records")
+    rep.add_argument("--block", action="append", metavar="NAME", help="archive block(s) to use (default all)")
+    rep.add_argument("--band", nargs=2, type=float, metavar=("F_LO_HZ", "F_HI_HZ"),
+                     help="band for the peaks and the coherence summary (default the whole axis)")
+    rep.add_argument("--prominence-dB", type=float, default=6.0, help="peak prominence (default 6 dB)")
+    rep.add_argument("--min-rel-level-dB", type=float, default=-20.0,
+                     help="ignore peaks more than this many dB below the highest (default -20)")
+    rep.add_argument("--out", metavar="FILE", help="write the FRFs to FILE (.npz or .csv)")
+    rep.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+    rep.set_defaults(func=reprocess_command)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    from labstand.errors import ConfigError
+    from labstand.scan.runner import run_session
+    from labstand.scan.session import load_session
+
+    if args.session is None and args.resume is None:
+        raise ConfigError("give a SESSION file, or --resume DIR", key="SESSION",
+                          allowed="labstand run sessions/dry_run.toml | labstand run --resume DIR")
+    if args.out and args.resume:
+        raise ConfigError("--out and --resume exclude each other (a resumed run writes into DIR)", key="--out",
+                          value=args.out)
+    session = load_session(args.session) if args.session else None
+    if args.plan:
+        if session is None:
+            raise ConfigError("--plan needs a SESSION file", key="--plan")
+        print(session.plan.describe())
+        return 0
+    try:
+        result = run_session(session, out=args.out, resume=args.resume, assume_tension=args.assume_tension,
+                             progress=not args.quiet)
+    except KeyboardInterrupt:
+        print("labstand run: interrupted; the drive is at 0 V and the finished points are archived",
+              file=sys.stderr)
+        return 130
+    if args.json:
+        out = result.as_json()
+        json.dump(out, sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        print(result.summary())
+    return 0
+
+
+def _finite(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def reprocess_command(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from labstand.scan.reprocess import peaks_of, reprocess, write_frfs
+
+    kind, frfs = reprocess(args.source, estimator=args.estimator, window=args.window, averages=args.averages,
+                           drive_channel=args.drive_channel, nperseg=args.nperseg,
+                           blocks=tuple(args.block) if args.block else None)
+    band = tuple(args.band) if args.band else None
+    written = write_frfs(args.out, frfs) if args.out else None
+    rows: list[dict[str, Any]] = []
+    for frf in frfs:
+        est = frf.estimate
+        f, c = est.f_Hz, est.coherence[0]
+        sel = np.ones_like(f, dtype=bool) if band is None else (f >= band[0]) & (f <= band[1])
+        sel &= np.isfinite(est.H[0])
+        peaks = peaks_of(frf, band_Hz=band, prominence_dB=args.prominence_dB,
+                         min_rel_level_dB=args.min_rel_level_dB)
+        rows.append({"label": frf.label, "block": frf.block, "point_index": frf.point_index, "x_m": frf.x_m,
+                     "status": frf.status, "n_averages": est.n_averages, "df_Hz": est.df_Hz,
+                     "min_coherence": _finite(float(np.min(c[sel]))) if np.any(sel) else None,
+                     "peaks": [{"f_Hz": p.f_Hz, "magnitude": p.magnitude, "coherence": p.coherence,
+                                "prominence_dB": p.prominence_dB} for p in peaks]})
+    if args.json:
+        json.dump({"source": str(args.source), "kind": kind, "estimator": args.estimator,
+                   "window": frfs[0].estimate.window.text, "out": str(written) if written else None, "frfs": rows},
+                  sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        print(f"{args.source} ({kind}): {len(frfs)} FRF(s), {args.estimator}, window "
+              f"{frfs[0].estimate.window.text}, {frfs[0].estimate.df_Hz:g} Hz lines")
+        for row in rows:
+            peaks = ", ".join(f"{p['f_Hz']:g} Hz (coh {p['coherence']:.3f})" for p in row["peaks"]) or "none"
+            print(f"  {row['label']}: {row['n_averages']} averages, min coherence "
+                  f"{row['min_coherence'] if row['min_coherence'] is None else round(row['min_coherence'], 4)}; "
+                  f"peaks: {peaks}")
+        if written:
+            print(f"wrote {written}")
+    return 0
