@@ -165,10 +165,11 @@ def _block_section(page: Page, archive: SessionArchive, block: str, out_dir: Pat
     fe = model.modes(N_MODES)
     band_top = _band_max_Hz(matrix, fe.frequencies_Hz, f_max_Hz, meta.plan.details)
     fitted = _fit_section(page, archive, block, n_elements) if fit_model else None
-    labels = [f"x = {100 * x:.1f} cm" for x in matrix.x_m]
+    order = np.argsort(matrix.x_m, kind="stable")  # colours and legend run along the strip
+    labels = [f"x = {100 * matrix.x_m[i]:.1f} cm" for i in order]
 
     name = plots.save(plots.frf_overlay(
-        matrix.f_Hz, matrix.H, matrix.coherence, labels,
+        matrix.f_Hz, matrix.H[order], matrix.coherence[order], labels,
         f"{block}: {estimator} velocity/drive of all {matrix.H.shape[0]} points, coherence below",
         f_max_Hz=band_top), out_dir, f"{block}_frf_all.png")
     page.figure(name, f"FRFs of every usable point of {block} overlaid ({estimator}, referenced to {reference}); "

@@ -1,0 +1,65 @@
+"""The report's modal helpers: MAC, peak-picked shapes, drive scaling, the design from the configuration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from labstand.model import StripDesign, StripModel
+from labstand.report import mac, quadrature_shapes
+from labstand.report.modal import align_shapes, design_for, drive_scale, pick_resonances
+
+
+@pytest.fixture(scope="module")
+def model() -> StripModel:
+    return StripModel(StripDesign().with_tension(10.5), 48)
+
+
+def test_mac_is_one_for_scaled_copies_and_zero_for_orthogonal_shapes():
+    a = np.array([[1.0, 0.0], [2.0, 1.0], [3.0, -2.0]])
+    b = np.column_stack([-4.0 * a[:, 0], np.array([1.0, -2.0, 1.0])])  # second column orthogonal to a[:, 0]
+    M = mac(a, b)
+    assert M.shape == (2, 2)
+    assert M[0, 0] == pytest.approx(1.0)
+    assert M[0, 1] == pytest.approx(0.0, abs=1e-15)
+    assert 0.0 <= M[1, 0] <= 1.0
+    assert mac(a, np.zeros((3, 1)))[0, 0] == 0.0
+    with pytest.raises(ValueError, match="one row count"):
+        mac(a, np.ones((4, 2)))
+
+
+def test_peak_picked_shapes_match_the_model_even_with_a_common_phase_lag(model):
+    x = np.linspace(0.01, 0.208, 15)
+    f = np.arange(0.0, 350.0, 0.25)
+    delay = np.exp(-2j * np.pi * f * 1e-3)  # a 1 ms filter/decoder delay common to every point
+    H = model.frf(x, f, drive="pzt") * delay
+    peaks = pick_resonances(f, H, 3)
+    assert np.allclose(peaks, model.modes(3).frequencies_Hz, atol=0.3)
+    fe = model.mode_shapes(x, 3)
+    picked = quadrature_shapes(f, H, x, peaks)
+    assert np.all(np.diag(mac(picked.shapes, fe)) > 0.999)
+    # why the dominant-phase component and not the plain imaginary part: the delay rotates mode 3 by ~100 deg
+    lines = [int(np.argmin(np.abs(f - p))) for p in peaks]
+    imaginary = np.column_stack([(H[:, i] / (2j * np.pi * f[i])).imag for i in lines])
+    assert mac(imaginary, fe)[2, 2] < 0.995
+    aligned = align_shapes(picked.shapes, fe)
+    for k in range(3):
+        assert np.max(np.abs(aligned[:, k])) == pytest.approx(1.0)
+        assert np.dot(aligned[:, k], fe[:, k]) > 0
+
+
+def test_drive_scale_follows_the_reference_record():
+    rig = {"amplifier": {"gain": 40.0, "monitor_ratio": 0.02}}
+    monitor = drive_scale("drive_monitor_V", rig)
+    assert (monitor.drive, monitor.factor) == ("pzt", pytest.approx(50.0))
+    command = drive_scale("drive_command_V", rig)
+    assert (command.drive, command.amplifier_gain, command.factor) == ("amplifier", 40.0, 1.0)
+    unknown = drive_scale("drive_monitor_V", {})
+    assert unknown.factor == 1.0 and "no monitor_ratio" in unknown.explanation
+
+
+def test_design_takes_numeric_strip_overrides_only():
+    design = design_for(9.0, {"strip": {"thickness_m": 60e-6, "tension_N": 3.0, "name": "x", "flag": True}})
+    assert design.tension_N == 9.0
+    assert design.thickness_m == 60e-6
+    assert design_for(9.0, {}).thickness_m == StripDesign().thickness_m
