@@ -18,7 +18,7 @@ import numpy as np
 
 from labstand.hal.base import InstrumentBase
 from labstand.hal.records import MonitorCheck
-from labstand.hal.safety import BudgetReport, VoltageBudget
+from labstand.hal.safety import BudgetReport, VoltageBudget, compare_monitor
 
 log = logging.getLogger(__name__)
 
@@ -78,24 +78,8 @@ class Trek50750(InstrumentBase):
         return self.budget.check(samples_V, fs_Hz)
 
     def check_monitor(self, input_V: np.ndarray, monitor_V: np.ndarray) -> MonitorCheck:
-        u = np.asarray(input_V, dtype=float)
-        m = np.asarray(monitor_V, dtype=float)
-        if u.shape != m.shape or u.ndim != 1:
-            raise ValueError(f"input and monitor must be 1-D of equal length, got {u.shape} and {m.shape}")
-        expected = self.gain * u
-        measured = m / self._monitor_ratio
-        scale = float(np.sqrt(np.mean(expected ** 2)))
-        if scale == 0:
-            rel = float(np.sqrt(np.mean(measured ** 2)))
-            gain_est = 0.0
-        else:
-            rel = float(np.sqrt(np.mean((measured - expected) ** 2))) / scale
-            gain_est = float(np.dot(u, measured) / np.dot(u, u))
-        ok = rel <= self.monitor_tolerance
-        if not ok:
-            log.warning("monitor disagrees with gain × input: rel. error %.3g > %.3g (gain estimate %.4g)",
-                        rel, self.monitor_tolerance, gain_est)
-        return MonitorCheck(ok=ok, rel_error=rel, gain_estimate=gain_est, tolerance=self.monitor_tolerance)
+        return compare_monitor(input_V, monitor_V, gain=self.gain, monitor_ratio=self._monitor_ratio,
+                               tolerance=self.monitor_tolerance)
 
     def safe_state(self) -> None:
         """Nothing to command: the amplifier follows its input, which the source holds at 0 V."""

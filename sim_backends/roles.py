@@ -19,7 +19,7 @@ import numpy as np
 from labstand.errors import InstrumentError, SafetyLimitError
 from labstand.hal.base import InstrumentBase
 from labstand.hal.records import BurstRecord, MonitorCheck
-from labstand.hal.safety import BudgetReport, VoltageBudget
+from labstand.hal.safety import BudgetReport, VoltageBudget, compare_monitor
 from sim_backends.world import SimWorld
 
 log = logging.getLogger(__name__)
@@ -109,24 +109,6 @@ class SimChirpSource(_SimInstrument):
         self.world.drive = None
         self.world.drive_armed = False
         super().close()
-
-
-def compare_monitor(input_V: np.ndarray, monitor_V: np.ndarray, *, gain: float, monitor_ratio: float,
-                    tolerance: float) -> MonitorCheck:
-    """Monitor read-back against gain × input: relative RMS error and least-squares gain (as the Trek's)."""
-    u = np.asarray(input_V, dtype=float)
-    m = np.asarray(monitor_V, dtype=float)
-    if u.shape != m.shape or u.ndim != 1:
-        raise ValueError(f"input and monitor must be 1-D of equal length, got {u.shape} and {m.shape}")
-    expected = gain * u
-    measured = m / monitor_ratio
-    scale = float(np.sqrt(np.mean(expected ** 2)))
-    if scale == 0:
-        rel, gain_est = float(np.sqrt(np.mean(measured ** 2))), 0.0
-    else:
-        rel = float(np.sqrt(np.mean((measured - expected) ** 2))) / scale
-        gain_est = float(np.dot(u, measured) / np.dot(u, u))
-    return MonitorCheck(ok=rel <= tolerance, rel_error=rel, gain_estimate=gain_est, tolerance=tolerance)
 
 
 class SimAmplifier(_SimInstrument):

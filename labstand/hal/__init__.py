@@ -16,10 +16,10 @@ from labstand.hal.roles import (
     ScanStage,
     VibrometerChannel,
 )
-from labstand.hal.safety import BudgetReport, VoltageBudget
+from labstand.hal.safety import BudgetReport, VoltageBudget, compare_monitor
 
 __all__ = [
     "Acquisition", "Amplifier", "BudgetReport", "BurstRecord", "Channel", "ChirpSource", "Instrument",
     "InstrumentBase", "LoadCell", "MonitorCheck", "ROLE_PROTOCOLS", "STANDARD_CHANNELS", "ScanStage",
-    "VibrometerChannel", "VoltageBudget",
+    "VibrometerChannel", "VoltageBudget", "compare_monitor",
 ]

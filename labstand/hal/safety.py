@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from labstand.errors import SafetyLimitError
+from labstand.hal.records import MonitorCheck
 
 log = logging.getLogger(__name__)
 
@@ -115,3 +116,37 @@ class VoltageBudget:
                     f"{slope:.4g} V/s = {current:.4g} A exceeds the current limit {self.current_limit_A:.4g} A")
         log.debug("budget ok: in %.4g V, out %.4g V, current %.4g A", peak_in, peak_out, current)
         return BudgetReport(peak_input_V=peak_in, peak_output_V=peak_out, peak_current_A=current)
+
+
+def compare_monitor(input_V: np.ndarray, monitor_V: np.ndarray, *, gain: float, monitor_ratio: float,
+                    tolerance: float) -> MonitorCheck:
+    """The amplifier's monitor read-back after a burst against gain x input.
+
+    Parameters
+    ----------
+    input_V, monitor_V : (n,) amplifier input and monitor output, V
+    gain : amplifier gain, V/V
+    monitor_ratio : monitor volts per output volt (e.g. 0.01 for 1 V per 100 V)
+    tolerance : largest allowed RMS(measured - expected) / RMS(expected)
+
+    Returns
+    -------
+    MonitorCheck with the relative RMS error and the least-squares gain the monitor implies.
+    """
+    u = np.asarray(input_V, dtype=float)
+    m = np.asarray(monitor_V, dtype=float)
+    if u.shape != m.shape or u.ndim != 1:
+        raise ValueError(f"input and monitor must be 1-D of equal length, got {u.shape} and {m.shape}")
+    expected = gain * u
+    measured = m / monitor_ratio
+    scale = float(np.sqrt(np.mean(expected ** 2)))
+    if scale == 0:
+        rel, gain_est = float(np.sqrt(np.mean(measured ** 2))), 0.0
+    else:
+        rel = float(np.sqrt(np.mean((measured - expected) ** 2))) / scale
+        gain_est = float(np.dot(u, measured) / np.dot(u, u))
+    ok = rel <= tolerance
+    if not ok:
+        log.warning("monitor disagrees with gain x input: rel. error %.3g > %.3g (gain estimate %.4g)",
+                    rel, tolerance, gain_est)
+    return MonitorCheck(ok=ok, rel_error=rel, gain_estimate=gain_est, tolerance=tolerance)
