@@ -1,0 +1,81 @@
+"""Fit to natural-frequency tables: the paper's Table 2, calibrated on 10.5 N or on all tensions."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from labstand.errors import ConfigError, DataFormatError
+from labstand.fit.frequencies import (FrequencyEntry, fit_frequency_table, paper_table, read_frequency_csv)
+from labstand.model import StripDesign, StripModel
+from labstand.model.paper import PAPER_WORST_ERROR_PCT, table2
+
+
+@pytest.fixture(scope="module")
+def on_10p5():
+    return fit_frequency_table(paper_table(), calibrate_on=[10.5])
+
+
+def test_calibrated_on_10p5_predicts_the_other_tensions_as_well_as_the_paper(on_10p5):
+    assert on_10p5.calibrate_on_N == (10.5,)
+    cal = [r for r in on_10p5.rows if r.calibration]
+    assert {r.tension_N for r in cal} == {10.5} and len(cal) == 3
+    # three parameters, three frequencies: met exactly; no scatter left to give a std
+    assert on_10p5.worst_error_pct("calibration") < 0.01
+    assert on_10p5.worst_error_pct("prediction") <= PAPER_WORST_ERROR_PCT
+    assert len([r for r in on_10p5.rows if not r.calibration]) == 9
+    d = on_10p5.as_dict()
+    assert {m["used_for"] for m in d["modes"]} == {"calibration", "prediction"}
+    assert all("tension_N" in m and "model_frequency_Hz" in m for m in d["modes"])
+
+
+def test_calibrated_on_all_tensions():
+    result = fit_frequency_table(paper_table())
+    assert result.calibrate_on_N == (6.9, 8.8, 10.5, 12.0)
+    assert all(r.calibration for r in result.rows)
+    assert result.worst_error_pct("all") <= 3.5
+    # better than the nominal design (patch at 16 mm, Table 1 bimorph), which is 4.4 % off
+    nominal = max(abs(r.error_pct) for r in _nominal_rows())
+    assert result.worst_error_pct("all") < nominal
+    assert all(s > 0 for _, s, _ in result.parameters.values())
+
+
+def _nominal_rows():
+    return table2(n_elements=64)
+
+
+def test_known_design_is_recovered_from_its_own_frequencies():
+    truth = replace(StripDesign(), patch=replace(StripDesign().patch, leading_edge_m=0.021, mass_scale=1.2))
+    entries = []
+    for t in (7.0, 11.0):
+        f = StripModel(truth.with_tension(t), 64).undamped_modes(3)[0] / (2 * 3.141592653589793)
+        entries += [FrequencyEntry(t, k + 1, float(f[k])) for k in range(3)]
+    result = fit_frequency_table(entries, free="patch_position,patch_mass")
+    assert result.parameters["patch_position_m"][0] == pytest.approx(0.021, abs=1e-5)
+    assert result.parameters["patch_mass_scale"][0] == pytest.approx(1.2, rel=1e-4)
+    assert result.worst_error_pct() < 1e-4
+
+
+def test_csv_reading_and_errors(tmp_path):
+    good = tmp_path / "f.csv"
+    good.write_text("# measured\ntension_N,mode,frequency_Hz\n10.5,1,73.0\n10.5,2,214.4\n")
+    assert read_frequency_csv(good) == (FrequencyEntry(10.5, 1, 73.0), FrequencyEntry(10.5, 2, 214.4))
+    bad = tmp_path / "b.csv"
+    bad.write_text("T,mode,f\n10.5,1,73\n")
+    with pytest.raises(DataFormatError, match="expected columns tension_N,mode,frequency_Hz"):
+        read_frequency_csv(bad)
+    bad.write_text("tension_N,mode,frequency_Hz\n10.5,one,73\n")
+    with pytest.raises(DataFormatError, match="line 2"):
+        read_frequency_csv(bad)
+    with pytest.raises(ConfigError, match="calibrate_on"):
+        fit_frequency_table(read_frequency_csv(good), calibrate_on=[8.8])
+    with pytest.raises(ConfigError, match="tension_scale"):
+        fit_frequency_table(read_frequency_csv(good), free="tension")
+
+
+def test_no_free_parameter_evaluates_the_design():
+    result = fit_frequency_table(paper_table(), free=())
+    nominal = {(r.tension_N, r.mode): r.model_Hz for r in _nominal_rows()}
+    assert all(r.model_Hz == pytest.approx(nominal[(r.tension_N, r.mode)], rel=1e-3) for r in result.rows)
+    assert result.parameters == {}
