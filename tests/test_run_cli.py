@@ -1,0 +1,217 @@
+"""`labstand run` and `labstand reprocess` end to end on the simulated rig, including the kill -9 test."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from labstand.archive import SessionArchive
+from labstand.cli import main
+from labstand.scan import PAPER_TENSIONS_N, load_session, run_session
+
+ROOT = Path(__file__).resolve().parents[1]
+SIM_RIG = ROOT / "sessions" / "rigs" / "sim.toml"
+IMPACT = ROOT.parent / "shared" / "realdata" / "impact_hammer"
+needs_sim = pytest.mark.skipif(not SIM_RIG.is_file(), reason="sessions/rigs/sim.toml not present")
+
+
+def small_session(tmp_path: Path, *, count: int = 4, averages: int = 3, record_s: float = 1.0,
+                  extra: str = "", name: str = "small.toml") -> Path:
+    """A quick session on the simulated rig: few points, few bursts, short records."""
+    path = tmp_path / name
+    path.write_text(f"""
+[session]
+name = "small"
+rig = "{SIM_RIG.as_posix()}"
+seed = 11
+[points]
+count = {count}
+[tension]
+nominal_N = 10.5
+settle_s = 1.0
+[acquisition]
+fs_Hz = 2048.0
+record_s = {record_s}
+averages = {averages}
+[quality]
+band_Hz = [50.0, 320.0]
+min_coherence = 0.5
+coherence_quantile = 0.2
+max_retries = 1
+check_monitor = false
+{extra}""")
+    return path
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "labstand.cli", *args], capture_output=True, text=True,
+                          cwd=ROOT, timeout=120)
+
+
+@needs_sim
+def test_run_json_on_the_simulated_rig(tmp_path, capsys):
+    session = small_session(tmp_path)
+    out = tmp_path / "arch"
+    assert main(["run", str(session), "--out", str(out), "--json", "--no-report"]) == 0
+    captured = capsys.readouterr()
+    doc = json.loads(captured.out)
+    assert doc["archive"] == str(out) and doc["simulated"] is True and doc["status"] == "complete"
+    assert len(doc["points"]) == 4
+    for p, x in zip(doc["points"], load_session(session).plan.x_m):
+        assert set(p) >= {"x_m", "status", "min_coherence", "retries", "tension_N"}
+        assert p["x_m"] == pytest.approx(x) and p["status"] in ("ok", "retried", "failed")
+        assert 10.0 < p["tension_N"] < 10.6   # the simulated strip's true tension is 10.3 N
+    assert "point 4/4" in captured.err      # the progress line
+    archive = SessionArchive.open(out)
+    assert archive.metadata.simulated and archive.metadata.seed == 11 and archive.is_complete()
+    ids = archive.metadata.identities
+    assert set(ids) == {"chirp_source", "amplifier", "vibrometer", "load_cell", "scan_stage", "daq"}
+
+    # reprocess the archive's raw bursts: the same FRF as archived, and H2 differs from H1
+    frf_file = tmp_path / "frf.npz"
+    assert main(["reprocess", str(out), "--json", "--out", str(frf_file)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["kind"] == "archive" and len(rep["frfs"]) == 4
+    saved = np.load(frf_file)
+    stored = archive.point("T10p50N", 2).frf
+    assert np.allclose(saved["H1"][2][1:], stored.H1[1:], rtol=1e-12, atol=0)
+    assert main(["reprocess", str(out), "--estimator", "H2", "--averages", "2", "--out",
+                 str(tmp_path / "frf.csv")]) == 0
+    header = (tmp_path / "frf.csv").read_text().splitlines()[0]
+    assert header.startswith("f_Hz,T10p50N_p000_H2_re,T10p50N_p000_H2_im,T10p50N_p000_coherence")
+
+
+@pytest.mark.skipif(not IMPACT.is_dir(), reason="real impact data not present")
+def test_reprocess_real_impact_data_finds_its_peaks(capsys):
+    assert main(["reprocess", str(IMPACT), "--band", "0", "5000", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["kind"] == "npy" and len(doc["frfs"]) == 1
+    frf = doc["frfs"][0]
+    assert frf["n_averages"] == 5 and frf["df_Hz"] == 1.0
+    peaks = {p["f_Hz"]: p["coherence"] for p in frf["peaks"]}
+    assert sorted(peaks) == [900.0, 2640.0, 3669.0, 3690.0, 4128.0, 4164.0, 4392.0]
+    assert all(c >= 0.99 for c in peaks.values())
+    # a Hann window smears the 3669/3690 pair into one peak: the option reaches the estimator
+    assert main(["reprocess", str(IMPACT), "--band", "0", "5000", "--window", "hann", "--json"]) == 0
+    hann = json.loads(capsys.readouterr().out)["frfs"][0]["peaks"]
+    assert [p["f_Hz"] for p in hann] != sorted(peaks)
+
+
+def test_run_errors_are_clear(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[session]\nrig = "nowhere.toml"\n')
+    assert main(["run", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert str(bad) in err and "session.rig" in err and "rig file not found" in err
+    assert main(["run"]) == 1
+    assert "--resume" in capsys.readouterr().err
+
+
+@needs_sim
+def test_plan_option_prints_and_opens_nothing(tmp_path, capsys):
+    assert main(["run", str(ROOT / "sessions" / "dry_run.toml"), "--plan"]) == 0
+    text = capsys.readouterr().out
+    assert "20 points x 1 tension block(s), 10 bursts per point" in text
+
+
+def _wait_for_points(events: Path, n: int, proc: subprocess.Popen, deadline_s: float = 60.0) -> int:
+    """Block until the journal lists ``n`` finished points (bounded); returns how many it lists."""
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end:
+        done = events.read_text().count('"point_done"') if events.exists() else 0
+        if done >= n:
+            return done
+        try:
+            proc.wait(timeout=0.02)   # returns at once if the run ended: then the journal is final
+            return events.read_text().count('"point_done"') if events.exists() else 0
+        except subprocess.TimeoutExpired:
+            pass
+    raise AssertionError(f"no {n} finished points in {events} within {deadline_s} s")
+
+
+@needs_sim
+@pytest.mark.skipif(os.name != "posix", reason="SIGKILL")
+def test_kill_minus_9_mid_scan_then_resume(tmp_path):
+    session = small_session(tmp_path, count=16, averages=3, record_s=2.0)
+    out = tmp_path / "arch"
+    proc = subprocess.Popen([sys.executable, "-m", "labstand.cli", "run", str(session), "--out", str(out),
+                             "--quiet"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        seen = _wait_for_points(out / "events.jsonl", 3, proc)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL, "the scan ended before it could be killed"
+    archive = SessionArchive.open(out)            # opens after the kill
+    done = sorted(archive.completed_points("T10p50N"))
+    assert len(done) >= seen >= 3 and done == list(range(len(done))) and len(done) < 16
+    assert archive.status == "unfinished"
+    before = {i: archive.point("T10p50N", i).frf.H1.copy() for i in done}
+
+    result = cli("run", "--resume", str(out), "--json", "--quiet")
+    assert result.returncode == 0, result.stderr
+    doc = json.loads(result.stdout)
+    assert doc["status"] == "complete" and len(doc["points"]) == 16 and doc["measured"] == 16 - len(done)
+    archive = SessionArchive.open(out)
+    assert archive.is_complete() and archive.status == "complete"
+    for i, H1 in before.items():                  # finished points are never rewritten
+        assert np.array_equal(archive.point("T10p50N", i).frf.H1, H1, equal_nan=True)
+    events = archive.events()
+    resume = [e for e in events if e["kind"] == "resume"]
+    assert len(resume) == 1 and resume[0]["previous_status"] == "unfinished"
+    killed = [e for e in events if e["kind"] == "interruption"]
+    assert [e["cause"] for e in killed] == ["killed"]
+    starts = [e for e in events if e["kind"] == "block_start"]
+    assert starts[-1]["first_point"] == len(done) and starts[-1]["resumed"] is True
+
+
+class WorldTension:
+    """Test stand-in for the tensioner the simulated world lacks (see the report): resets the world's tension."""
+
+    def __init__(self, world) -> None:
+        self.world = world
+
+    def set_tension_N(self, tension_N: float) -> None:
+        self.world.config = replace(self.world.config, tension_N=float(tension_N), creep_N=0.0)
+
+
+@needs_sim
+def test_tension_sweep_sets_each_block_in_the_world(tmp_path):
+    from sim_backends.backends import SHARED_KEY, factory
+
+    def with_tensioner(role, config, context):
+        instrument = factory(role, config, context)
+        context.shared.setdefault("tensioner", WorldTension(context.shared[SHARED_KEY]))
+        return instrument
+
+    path = small_session(tmp_path, count=2, averages=2)
+    path.write_text(path.read_text().replace("nominal_N = 10.5", "nominal_N = [6.9, 8.8, 10.5, 12.0]"))
+    session = load_session(path)
+    assert session.plan.tensions_N == PAPER_TENSIONS_N
+    result = run_session(session, out=tmp_path / "sweep", backends={"sim": with_tensioner}, progress=False)
+    assert result.status == "complete" and len(result.points) == 8
+    archive = SessionArchive.open(result.archive)
+    assert archive.blocks() == ("T6p90N", "T8p80N", "T10p50N", "T12p00N")
+    starts = [e for e in archive.events() if e["kind"] == "block_start"]
+    assert [e["method"] for e in starts] == ["actuator"] * 4
+    for block, tension in zip(archive.blocks(), PAPER_TENSIONS_N):
+        readings = [0.5 * (a["tension_before_N"] + a["tension_after_N"]) for a in archive.point_summaries(block)]
+        assert readings == pytest.approx([tension, tension], abs=0.1)
+    # the first mode rises with the tension
+    peaks = []
+    for block in archive.blocks():
+        frf = archive.point(block, 1).frf
+        sel = (frf.f_Hz > 40) & (frf.f_Hz < 120)
+        peaks.append(frf.f_Hz[sel][np.argmax(np.abs(frf.H1[sel]))])
+    assert peaks == sorted(peaks) and peaks[-1] - peaks[0] > 5.0
