@@ -103,10 +103,10 @@ def add_control_section(page: Page, archive: SessionArchive, out_dir: Path, *, n
          _settle(closed_loop.settling_time_energy_s())),
         ("peak PZT voltage [V]", "0", f"{closed_loop.peak_voltage_V:.3g}"),
     )))
-    _sensor_ranking(page, model, out_dir)
+    _sensor_ranking(page, model, np.asarray(archive.plan.x_m, dtype=float), out_dir)
 
 
-def _sensor_ranking(page: Page, model: StripModel, out_dir: Path) -> None:
+def _sensor_ranking(page: Page, model: StripModel, candidates_m: np.ndarray, out_dir: Path) -> None:
     func = None
     for name in ("labstand.control", "labstand.control.sensors", "labstand.control.lqr"):
         module, _ = _import(name)
@@ -117,7 +117,7 @@ def _sensor_ranking(page: Page, model: StripModel, out_dir: Path) -> None:
         page.note("No sensor ranking: labstand.control offers no rank_sensors() yet.")
         return
     try:
-        ranking = func(model)
+        ranking = func(model, candidates_m)
         rows = [(float(getattr(r, "x_m")), float(getattr(r, "score"))) for r in ranking]
     except _CONTROL_ERRORS as exc:
         page.note(f"No sensor ranking: rank_sensors() failed or returned an unknown form "
@@ -127,6 +127,9 @@ def _sensor_ranking(page: Page, model: StripModel, out_dir: Path) -> None:
         page.note("rank_sensors() returned no candidate.")
         return
     name = plots.save(plots.bars([f"{100 * x:.1f}" for x, _ in rows], np.array([s for _, s in rows]),
-                                 "Sensor ranking: score [1] per candidate position",
-                                 "score [1]", xlabel="sensor x [cm], best first"), out_dir, "lqr_sensors.png")
-    page.figure(name, "Candidate vibrometer positions ranked by labstand.control.")
+                                 "Sensor ranking: observability score [m² s⁻¹ J⁻¹] per scan point",
+                                 "score [m² s⁻¹ J⁻¹]", xlabel="sensor x [cm], best first"),
+                      out_dir, "lqr_sensors.png")
+    page.figure(name, "The session's scan points ranked as velocity-sensor positions by labstand.control "
+                      "(2 × smallest eigenvalue of the energy-coordinate observability Gramian of the first modes; "
+                      "higher is better).")

@@ -83,7 +83,11 @@ def pick_resonances(f_Hz: np.ndarray, H: np.ndarray, n_modes: int = 3, *, f_min_
     H : ndarray, shape (n_points, n_f)
         FRFs of the block [(m/s)/V].
     """
-    mean_mag = np.nanmean(np.abs(np.asarray(H)), axis=0)
+    mag = np.abs(np.asarray(H))
+    finite = np.isfinite(mag)
+    # mean over the points that have the line (0 Hz is NaN everywhere when the mean was removed)
+    mean_mag = np.where(finite, mag, 0.0).sum(axis=0) / np.maximum(finite.sum(axis=0), 1)
+    mean_mag[~finite.any(axis=0)] = np.nan
     peaks = find_frf_peaks(f_Hz, mean_mag, prominence_dB=prominence_dB, f_min_Hz=f_min_Hz, f_max_Hz=f_max_Hz)
     strongest = sorted(peaks, key=lambda p: p.prominence_dB, reverse=True)[:n_modes]
     return np.array(sorted(p.f_Hz for p in strongest), dtype=float)

@@ -28,6 +28,8 @@ figcaption { font-size: 90%; color: #444; }
 .note { background: #fff6dd; border-left: 4px solid #e0a800; padding: .4em .8em; margin: .6em 0; }
 .status-ok { color: #1a7f37; } .status-retried { color: #b26b00; } .status-failed { color: #c62828; font-weight: bold; }
 code { background: #f3f3f3; padding: 0 .2em; }
+pre { background: #f6f6f6; padding: .5em; overflow-x: auto; font-size: 85%; }
+summary { cursor: pointer; margin: .3em 0; }
 """
 
 
@@ -61,6 +63,11 @@ class Page:
     def note(self, text: str) -> None:
         """A visible remark: something absent, assumed or worth a second look."""
         self._parts.append(f'<div class="note">{html.escape(text)}</div>')
+
+    def preformatted(self, summary: str, text: str) -> None:
+        """Long text (a configuration dump) in a collapsed block the reader can open."""
+        self._parts.append(f"<details><summary>{html.escape(summary)}</summary><pre>{html.escape(text)}</pre>"
+                           f"</details>")
 
     def definitions(self, items: Sequence[tuple[str, str]]) -> None:
         """A two-column key/value table."""

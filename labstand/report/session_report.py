@@ -114,8 +114,7 @@ def _header(page: Page, archive: SessionArchive) -> None:
     page.heading("Configuration", 3)
     for title, config in (("session configuration", meta.session_config), ("rig configuration", meta.rig_config),
                           ("plan details", meta.plan.details)):
-        text = json.dumps(config, indent=1, sort_keys=True, default=str)
-        page.paragraph(f"{title}: {text if len(text) < 4000 else text[:4000] + ' … (truncated; see session.json)'}")
+        page.preformatted(title, json.dumps(config, indent=2, sort_keys=True, default=str))
     notable = [e for e in events if e.get("kind") in ("interruption", "resume", "session_end", "note")]
     if notable:
         page.heading("Journal", 3)
