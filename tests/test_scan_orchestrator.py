@@ -480,7 +480,8 @@ def test_every_exit_path_leaves_0V_and_resume_finishes(tmp_path, fault, cause):
     assert archive.status == "complete" and archive.is_complete()
     resume = [e for e in archive.events() if e["kind"] == "resume"]
     assert len(resume) == 1 and resume[0]["previous_status"] == "interrupted"
-    assert resume[0]["run_seed"] != 7
+    assert isinstance(resume[0]["run_seed"], int) and resume[0]["run_seed"] != 7
+    assert archive.metadata.session_config["session"]["seed"] == 7
 
 
 def test_resume_of_a_complete_archive_measures_nothing(tmp_path):

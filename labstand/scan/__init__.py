@@ -17,7 +17,8 @@ from labstand.scan.plan import (PAPER_TENSIONS_N, STRIP_LENGTH_M, AcquisitionSet
                                 ScanPlan, equally_spaced_points)
 from labstand.scan.progress import Progress
 from labstand.scan.runner import PointSummary, RunResult, archive_points, default_archive_dir, run_session
-from labstand.scan.session import Session, load_session, session_from_archive_config, session_from_mapping
+from labstand.scan.session import (Session, load_session, make_session, plan_tables, session_from_archive_config,
+                                   session_from_mapping)
 from labstand.scan.tension import TensionNotSetError, TensionSet, TensionSetter
 from labstand.signals.chirp import ChirpSpec
 
@@ -26,5 +27,5 @@ __all__ = [
     "Reseedable", "RunResult", "STRIP_LENGTH_M", "ScanPlan", "Session", "SettleClock", "TensionActuator",
     "TensionNotSetError", "TensionSet", "TensionSetter", "WallClock", "archive_points", "auto_range",
     "default_archive_dir", "equally_spaced_points", "find_capability", "fire_burst", "gate", "load_session",
-    "measure_attempt", "measure_point", "run_session", "session_from_archive_config", "session_from_mapping",
+    "make_session", "measure_attempt", "measure_point", "plan_tables", "run_session", "session_from_archive_config", "session_from_mapping",
 ]

@@ -187,7 +187,8 @@ def run_session(session: Session | None = None, *, out: str | Path | None = None
         clock = clock or find_clock(rig) or WallClock()
         # a simulated rig has no operator to ask: without a tension actuator it measures at the world's tension
         setter = TensionSetter(rig, clock, tolerance_N=plan.quality.tension_tolerance_N,
-                               assume=assume_tension or simulated, prompt=prompt, interactive=interactive)
+                               assume=assume_tension or simulated, prompt=prompt, interactive=interactive,
+                               simulated=simulated)
         setter.ensure_possible()
         seedable = find_capability(rig, Reseedable)
         run_seed = session.seed if resume is None else _resume_seed(session.seed, n_resumes)

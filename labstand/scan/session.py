@@ -53,7 +53,7 @@ from __future__ import annotations
 import logging
 import sys
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -275,9 +275,43 @@ def session_from_mapping(data: Mapping[str, Any], *, file: str | Path | None = N
     config = {"session": {"name": name, "description": sess.get("description", ""), "rig": str(rig_path),
                           "seed": seed, "output_dir": str(output_dir),
                           "file": str(Path(file).resolve()) if file else None},
-              "plan": plan.as_dict(), "tables": {t: dict(v) for t, v in tables.items()}}
+              "plan": plan.as_dict(), "tables": plan_tables(plan)}
     return Session(name=name, description=sess.get("description", ""), path=Path(file).resolve() if file else None,
                    rig_path=rig_path, seed=seed, output_dir=output_dir, plan=plan, config=config)
+
+
+def plan_tables(plan: ScanPlan) -> dict[str, dict[str, Any]]:
+    """The session-file tables that build ``plan`` (the inverse of the loader, for any plan)."""
+    q, acq = plan.quality, plan.acquisition
+    return {
+        "points": {"x_m": list(plan.x_m)},
+        "tension": {"nominal_N": list(plan.tensions_N), "settle_s": plan.tension_settle_s,
+                    "tolerance_N": q.tension_tolerance_N, "max_drift_N": q.max_tension_drift_N},
+        "excitation": asdict(plan.excitation),
+        "acquisition": asdict(acq),
+        "quality": {"band_Hz": list(q.band_Hz), "min_coherence": q.min_coherence, "max_retries": q.max_retries,
+                    "check_monitor": q.check_monitor, "coherence_quantile": q.coherence_quantile},
+        "scan": {"home_stage": plan.home_stage},
+    }
+
+
+def make_session(plan: ScanPlan, rig: str | Path, *, name: str = "session", seed: int | None = None,
+                 output_dir: str | Path = "runs", description: str = "") -> Session:
+    """A Session from a plan built in Python (what a session file would give; see sessions/tension_sweep.py).
+
+    Parameters
+    ----------
+    plan : ScanPlan
+    rig : path
+        Rig file (relative paths from the current directory).
+    name, seed, output_dir, description
+        As the ``[session]`` keys.
+    """
+    tables: dict[str, Any] = {"session": {"name": name, "description": description, "rig": str(Path(rig).resolve()),
+                                          "output_dir": str(output_dir)}, **plan_tables(plan)}
+    if seed is not None:
+        tables["session"]["seed"] = int(seed)
+    return session_from_mapping(tables, base_dir=Path.cwd())
 
 
 def load_session(path: str | Path) -> Session:
@@ -308,8 +342,11 @@ def session_from_archive_config(config: Mapping[str, Any], *, archive_dir: str |
     except (KeyError, TypeError):
         raise ConfigError("the archive's session_config was not written by labstand run", file=str(archive_dir),
                           key="session_config", allowed="an archive created by `labstand run`") from None
-    data = {t: dict(v) for t, v in tables.items()}
-    data.setdefault("session", {})["rig"] = rig
+    data: dict[str, Any] = {t: dict(v) for t, v in tables.items() if t != "session"}
+    stored = config["session"]
+    data["session"] = {k: stored[k] for k in ("name", "description", "seed", "output_dir")
+                       if stored.get(k) is not None}
+    data["session"]["rig"] = rig
     original = config["session"].get("file")
     return session_from_mapping(data, file=original or Path(archive_dir) / "session.json",
                                 base_dir=Path(rig).parent)

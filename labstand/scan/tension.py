@@ -73,7 +73,8 @@ class TensionSetter:
     """
 
     def __init__(self, rig: Any, clock: SettleClock, *, tolerance_N: float, assume: bool = False,
-                 prompt: Prompt | None = None, interactive: bool | None = None, max_prompts: int = 5) -> None:
+                 prompt: Prompt | None = None, interactive: bool | None = None, max_prompts: int = 5,
+                 simulated: bool = False) -> None:
         self.rig = rig
         self.clock = clock
         self.tolerance_N = tolerance_N
@@ -82,6 +83,7 @@ class TensionSetter:
         self.prompt = prompt if prompt is not None else input
         self.interactive = stdin_is_interactive() if interactive is None else interactive
         self.max_prompts = max_prompts
+        self.simulated = simulated
 
     @property
     def method(self) -> str:
@@ -121,6 +123,11 @@ class TensionSetter:
             self.clock.sleep(settle_s)
             reading = float(load_cell.read_tension_N())
             if not self._in_band(reading, tension_N):
+                if self.simulated:
+                    raise TensionNotSetError(
+                        f"the simulated rig cannot set its tension (no backend object implements "
+                        f"labstand.scan.TensionActuator) and its strip reads {reading:.3f} N, not {tension_N:g} "
+                        f"+/- {self.tolerance_N:g} N; measure at the world's tension or give the sim a tensioner")
                 raise TensionNotSetError(f"--assume-tension: the load cell reads {reading:.3f} N, not "
                                          f"{tension_N:g} +/- {self.tolerance_N:g} N; set the tension first")
             return TensionSet("assumed", reading)
