@@ -45,7 +45,8 @@ def register(subparsers) -> None:
                    help="Gaussian prior on tension [N]: the block's load-cell readings, or MEAN,STD")
     p.add_argument("--calibrate-on", type=_float_list, default=None, metavar="T[,T…]",
                    help="table fit: tensions [N] whose rows are fitted; the others are predicted")
-    p.add_argument("--elements", type=int, default=64, help="model elements while fitting (64)")
+    p.add_argument("--elements", type=int, default=None,
+                   help="model elements while fitting (FRF fit 128, frequency table 64)")
     p.add_argument("--method", choices=("direct", "modal"), default="direct", help="model FRF method")
     p.add_argument("--json", action="store_true", help="machine-readable result on stdout")
     p.set_defaults(func=cmd_fit)
@@ -75,11 +76,12 @@ def cmd_fit(args) -> int:
     if not args.archive:
         raise ConfigError("give an ARCHIVE directory or --frequencies FILE.csv", key="archive")
     from labstand.fit.archive_fit import fit_archive
-    from labstand.fit.update import DEFAULT_BAND_HZ, DEFAULT_FREE
+    from labstand.fit.update import DEFAULT_BAND_HZ, DEFAULT_ELEMENTS, DEFAULT_FREE
 
     fit = fit_archive(args.archive, block=args.block, free=args.free or DEFAULT_FREE,
                       band_Hz=args.band or DEFAULT_BAND_HZ, estimator=args.estimator,
-                      tension_prior=_prior(args.tension_prior), n_elements=args.elements, method=args.method)
+                      tension_prior=_prior(args.tension_prior), n_elements=args.elements or DEFAULT_ELEMENTS,
+                      method=args.method)
     if args.json:
         print(json.dumps(fit.as_dict(), indent=2))
         return 0
@@ -120,7 +122,8 @@ def _fit_table(args) -> int:
 
     entries = paper_table() if args.frequencies == FREQUENCY_TABLE_PAPER else read_frequency_csv(args.frequencies)
     free = args.free.split(",") if args.free else DEFAULT_FREE
-    result = fit_frequency_table(entries, free=free, calibrate_on=args.calibrate_on, n_elements=args.elements)
+    n_elements = args.elements or 64
+    result = fit_frequency_table(entries, free=free, calibrate_on=args.calibrate_on, n_elements=n_elements)
     if args.json:
         print(json.dumps(result.as_dict(), indent=2))
         return 0
@@ -129,7 +132,7 @@ def _fit_table(args) -> int:
     if args.calibrate_on is not None:
         # the second table: the same parameters calibrated on every tension, for comparison
         print()
-        _print_table(fit_frequency_table(entries, free=free, n_elements=args.elements),
+        _print_table(fit_frequency_table(entries, free=free, n_elements=n_elements),
                      "frequency fit calibrated on all tensions")
     print(f"(the paper's own model: worst error {PAPER_WORST_ERROR_PCT:g} %)")
     return 0

@@ -4,8 +4,20 @@ Each row of the table is (tension_N, mode, frequency_Hz). The model is evaluated
 in the table with the same design parameters; the residual of each row is the relative frequency
 error. The model frequencies are the undamped ones (eigenvalues of K, M), as in the paper: with
 modal damping below 1 % they differ from the damped |lambda| by far less than the table's 1 Hz
-resolution, and they cost a fraction of the complex eigen-solve. ``calibrate_on`` restricts the rows used for fitting to some tensions, and the other rows
-are predicted - the paper calibrated its model on 10.5 N and compared the other tensions.
+resolution, and they cost a fraction of the complex eigen-solve. ``calibrate_on`` restricts the
+rows used for fitting to some tensions, and the other rows are predicted - the paper calibrated
+its model on 10.5 N and compared the other tensions.
+
+Choice of free parameters (:data:`DEFAULT_FREE`): the patch position, mass and bending stiffness.
+The strip itself (Kapton HN, Table 1) is well characterised and its tension is measured; the
+paper does not give the patch position at all, and its bimorph data (E_pzt, density, bond) are
+the least trustworthy inputs. Three parameters match the three 10.5 N frequencies exactly, so a
+10.5 N calibration leaves no residual to estimate their scatter (std is NaN then). Measured
+results (64 elements): calibrated on 10.5 N, the other tensions are predicted within 4.4 %
+(paper's model: 6.5 %); calibrated on all four tensions, worst error 3.4 %. The fitted patch
+bending stiffness comes out at ~0.1 x Table 1 - poorly determined (log-std ~2), but it says the
+bonded bimorph bends far more easily than a solid 533 um PZT body would. A tension offset
+(``tension_offset_N``) with all four tensions brings the worst error to 2.4 % (0.47 N offset).
 
 Besides the design parameters of :mod:`labstand.fit.parameters`, two table-only parameters map
 the nominal (load-cell) tension of a row to the tension in the model:
@@ -19,14 +31,14 @@ from __future__ import annotations
 import csv
 import logging
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
 
 from labstand.errors import ConfigError, DataFormatError
-from labstand.fit.parameters import ALIASES, PARAMETERS, ParameterVector, canonical_name
+from labstand.fit.parameters import PARAMETERS, ParameterVector, canonical_name
 from labstand.model.design import StripDesign
 from labstand.model.strip import StripModel
 
@@ -266,7 +278,8 @@ def fit_frequency_table(entries: Sequence[FrequencyEntry], *, free: Sequence[str
         t = theta[n_d + k]
         var = float(cov[n_d + k, n_d + k]) if cov.size else 0.0
         v = float(np.exp(t) if is_log else t * sc)
-        params[n] = (v, float((v if is_log else sc) * np.sqrt(max(var, 0.0))) if np.isfinite(var) else float("nan"), unit)
+        std = (v if is_log else sc) * np.sqrt(max(var, 0.0)) if np.isfinite(var) else float("nan")
+        params[n] = (v, float(std), unit)
     f_model = model_rows(theta, np.ones(len(entries), bool))
     rows = tuple(FrequencyRowFit(e.tension_N, e.mode, e.frequency_Hz, float(fm), bool(c))
                  for e, fm, c in zip(entries, f_model, is_cal))
@@ -279,5 +292,5 @@ def fit_frequency_table(entries: Sequence[FrequencyEntry], *, free: Sequence[str
     return result
 
 
-__all__ = ["ALIASES", "DEFAULT_FREE", "FrequencyEntry", "FrequencyFitResult", "FrequencyRowFit",
+__all__ = ["DEFAULT_FREE", "FrequencyEntry", "FrequencyFitResult", "FrequencyRowFit",
            "TABLE_PARAMETERS", "fit_frequency_table", "paper_table", "read_frequency_csv"]

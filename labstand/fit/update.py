@@ -38,11 +38,18 @@ log = logging.getLogger(__name__)
 
 DEFAULT_BAND_HZ: tuple[float, float] = (5.0, 325.0)
 DEFAULT_FREE: tuple[str, ...] = ("tension_N", "patch_position_m", "kv_scale", "actuator_scale")
+#: Elements of the model while fitting FRFs. 64 already has frequencies within ~1e-4, but at the
+#: strip's 0.2-1 % damping that is a tenth of a half-power bandwidth, enough to bias the fitted
+#: Kelvin-Voigt damping by ~1 % and tension by ~2e-4 against a 256-element truth; 128 removes
+#: both (residual sigma 1.0 instead of 1.4) for ~30 % more time.
+DEFAULT_ELEMENTS = 128
 #: Coherence is clipped here so that a noise-free simulation does not get infinite weight.
 MAX_COHERENCE = 0.9999
 #: Assumed 1-sigma errors of identified modal data in stage 2 (relative).
 FREQUENCY_REL_SIGMA = 1e-4
 DAMPING_REL_SIGMA = 0.02
+#: An identified mode is paired with a model mode only if their shapes agree at least this well.
+MIN_PAIR_MAC = 0.5
 
 
 @dataclass(frozen=True)
@@ -185,7 +192,7 @@ def _log_ratio(Hm: np.ndarray, H: np.ndarray) -> np.ndarray:
 
 def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
              free: Sequence[str] | str = DEFAULT_FREE, band_Hz: tuple[float, float] = DEFAULT_BAND_HZ,
-             n_elements: int = 64, method: str = "direct", drive: str = "amplifier",
+             n_elements: int = DEFAULT_ELEMENTS, method: str = "direct", drive: str = "amplifier",
              amplifier_gain: float = DEFAULT_AMPLIFIER_GAIN, response: str = "velocity",
              n_averages: int | None = None, tension_prior: TensionPrior | None = None,
              bounds: Mapping[str, tuple[float, float]] | None = None, n_modes: int = 3,
@@ -202,7 +209,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     design : nominal design the fit starts from (StripDesign() by default)
     free : parameter names or aliases (see :mod:`labstand.fit.parameters`)
     band_Hz : band of lines to fit [Hz]
-    n_elements, method : the model used while fitting (64 elements are converged to ~1e-4)
+    n_elements, method : the model used while fitting (see DEFAULT_ELEMENTS)
     drive, amplifier_gain, response : what the FRFs are, as in :meth:`StripModel.frf`
     n_averages : averages behind each FRF (sets the absolute weight with the coherence)
     tension_prior : load-cell reading of the tension, added as a prior residual
@@ -241,7 +248,14 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     mac0 = mac_matrix(ident.shapes, nominal.mode_shapes(x, n_model))
     f_nom = nominal.modes(n_model).frequencies_Hz
     pairs = pair_modes(mac0, ident.frequencies_Hz, f_nom, freq_weight=1.0)
-    pairs = sorted(pairs, key=lambda p: ident.frequencies_Hz[p[0]])[:n_modes]
+    weak = [p for p in pairs if mac0[p] < MIN_PAIR_MAC]
+    if weak:
+        log.warning("identified modes at %s Hz match no model mode (MAC < %.1f); left out",
+                    [round(float(ident.frequencies_Hz[i]), 2) for i, _ in weak], MIN_PAIR_MAC)
+    pairs = sorted((p for p in pairs if mac0[p] >= MIN_PAIR_MAC), key=lambda p: ident.frequencies_Hz[p[0]])[:n_modes]
+    if not pairs:
+        raise ConfigError("no identified mode resembles a model mode (all MAC < "
+                          f"{MIN_PAIR_MAC}); check the point positions x_m and the FRFs", key="x_m")
     id_idx = np.array([p[0] for p in pairs])
     mod_idx = np.array([p[1] for p in pairs])
     f_id = ident.frequencies_Hz[id_idx]
