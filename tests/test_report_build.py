@@ -155,9 +155,9 @@ def test_table2_rows_recover_the_model_frequencies_and_shapes(report):
     assert [r[8] for r in paper_88] == ["68", "196", "258"]  # paper Table 2 at 8.8 N
 
 
-def test_peak_picking_fallback_is_said_on_the_page(archive_dir, tmp_path, monkeypatch):
+def test_peak_picking_fallback_is_said_on_the_page(half_done_dir, tmp_path, monkeypatch):
     monkeypatch.setattr(optional, "identify", lambda *a, **k: (None, "modal identification unavailable: test"))
-    page = build_report(archive_dir, tmp_path, fit_model=False)
+    page = build_report(half_done_dir, tmp_path, fit_model=False)
     text = page.read_text(encoding="utf-8")
     assert "modal identification unavailable: test; the measured shapes below are peak-picked" in text
     assert "quadrature component of the receptance" in text
@@ -252,3 +252,25 @@ def test_probe_sees_a_broken_image(report, tmp_path):
     shutil.copy(report.parent / "tension_sweep.png", broken.parent / "tension_sweep.png")
     broken.write_text('<html><body><img src="tension_sweep.png"><img src="absent.png"></body></html>')
     assert _render_missing_images(broken, tmp_path) == "images=2;missing=absent.png"
+
+
+DRY_RUN = Path(__file__).resolve().parents[1] / "sessions" / "dry_run.toml"
+
+
+@pytest.mark.skipif(not DRY_RUN.is_file(), reason=f"{DRY_RUN} not present")
+def test_report_of_a_tiny_simulated_run(tmp_path, capsys):
+    text = DRY_RUN.read_text(encoding="utf-8")
+    rig = (DRY_RUN.parent / "rigs" / "sim.toml").as_posix()
+    text = text.replace('rig = "rigs/sim.toml"', f'rig = "{rig}"').replace("count = 20", "count = 5")
+    text = text.replace("averages = 10", "averages = 2")
+    session = tmp_path / "tiny.toml"
+    session.write_text(text, encoding="utf-8")
+    assert main(["run", str(session), "--out", str(tmp_path / "run"), "--yes", "--quiet", "--no-report"]) == 0
+    capsys.readouterr()
+    page = build_report(tmp_path / "run", tmp_path / "report", fit_model=False)
+    html_text = page.read_text(encoding="utf-8")
+    assert "SIMULATED" in html_text and "T10p50N" in html_text
+    sources = _images(page).src
+    assert "T10p50N_frf_all.png" in sources and "T10p50N_quality.png" in sources
+    for src in sources:
+        assert (page.parent / src).stat().st_size > 1000
