@@ -56,7 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_command(args: argparse.Namespace) -> int:
-    from labstand.errors import ConfigError
+    from labstand.errors import ConfigError, LabstandError
     from labstand.scan.runner import run_session
     from labstand.scan.session import load_session
 
@@ -75,10 +75,15 @@ def run_command(args: argparse.Namespace) -> int:
     try:
         result = run_session(session, out=args.out, resume=args.resume, assume_tension=args.assume_tension,
                              progress=not args.quiet)
-    except KeyboardInterrupt:
-        print("labstand run: interrupted; the drive is at 0 V and the finished points are archived",
-              file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print("labstand run: interrupted; the drive is at 0 V and the finished points are archived"
+              + _resume_hint(exc), file=sys.stderr)
         return 130
+    except LabstandError as exc:
+        hint = _resume_hint(exc)
+        if hint:
+            print(f"labstand run: stopped, the drive is at 0 V{hint}", file=sys.stderr)
+        raise
     if args.json:
         out = result.as_json()
         json.dump(out, sys.stdout, allow_nan=False)
@@ -86,6 +91,11 @@ def run_command(args: argparse.Namespace) -> int:
     else:
         print(result.summary())
     return 0
+
+
+def _resume_hint(exc: BaseException) -> str:
+    directory = getattr(exc, "archive_dir", None)
+    return f"; continue with: labstand run --resume {directory}" if directory is not None else ""
 
 
 def _finite(value: float) -> float | None:

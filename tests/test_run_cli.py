@@ -215,3 +215,29 @@ def test_tension_sweep_sets_each_block_in_the_world(tmp_path):
         sel = (frf.f_Hz > 40) & (frf.f_Hz < 120)
         peaks.append(frf.f_Hz[sel][np.argmax(np.abs(frf.H1[sel]))])
     assert peaks == sorted(peaks) and peaks[-1] - peaks[0] > 5.0
+
+
+@needs_sim
+def test_instrument_fault_stops_at_0V_and_resume_after_the_fix(tmp_path, capsys):
+    rig = tmp_path / "faulty_sim.toml"
+    text = SIM_RIG.read_text()
+    marker = "# timeout_at_call = 3       # the 3rd burst raises InstrumentTimeout"
+    assert marker in text
+    rig.write_text(text.replace(marker, "timeout_at_call = 7"))
+    session = small_session(tmp_path, count=4, averages=2)
+    session.write_text(session.read_text().replace(SIM_RIG.as_posix(), rig.as_posix()))
+    out = tmp_path / "arch"
+    assert main(["run", str(session), "--out", str(out), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert f"continue with: labstand run --resume {out}" in err and "labstand run: error:" in err
+    archive = SessionArchive.open(out)
+    stop = [e for e in archive.events() if e["kind"] == "interruption"]
+    assert [e["cause"] for e in stop] == ["fault"] and stop[0]["error"] == "InstrumentTimeout"
+    kept = archive.completed_points("T10p50N")
+    assert 0 < len(kept) < 4 and archive.status == "interrupted"
+    rig.write_text(text)                     # the instrument is fixed
+    assert main(["run", "--resume", str(out), "--quiet", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["status"] == "complete" and doc["measured"] == 4 - len(kept)
+    resume = [e for e in SessionArchive.open(out).events() if e["kind"] == "resume"]
+    assert resume[0]["previous_status"] == "interrupted" and resume[0]["rig_config_changed"] is True

@@ -249,6 +249,7 @@ def run_session(session: Session | None = None, *, out: str | Path | None = None
                 archive.close("interrupted")
             meter.message(f"interrupted ({cause}: {exc}); finished points are kept in {directory}; "
                           f"continue with: labstand run --resume {directory}")
+            exc.archive_dir = directory  # type: ignore[attr-defined]  # lets the CLI name it in its hint
             raise
         points = archive_points(archive)
         archive.close()
