@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -71,7 +72,7 @@ def frf_overlay(f_Hz: np.ndarray, H: np.ndarray, coherence: np.ndarray | None, l
     axes = fig.subplots(rows, 1, sharex=True, height_ratios=[2, 1, 1][:rows])
     n = H.shape[0]
     colors = [f"C{i % 10}" for i in range(n)] if n <= 10 else \
-        [tuple(c) for c in __import__("matplotlib").colormaps["viridis"](np.linspace(0, 1, n))]
+        [tuple(c) for c in colormaps["viridis"](np.linspace(0, 1, n))]
     band = np.ones(f_Hz.shape, bool) if f_max_Hz is None else f_Hz <= f_max_Hz
     for i in range(n):
         axes[0].plot(f_Hz[band], _db(H[i, band]), color=colors[i], lw=0.8, label=labels[i])

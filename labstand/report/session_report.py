@@ -210,6 +210,18 @@ def _fit_section(page: Page, archive: SessionArchive, block: str,
     if fit is None:
         page.note(f"No updated model for {block}: {why}. The comparison below uses the nominal FE model.")
         return None
+    try:
+        return _show_fit(page, archive, block, fit, n_elements)
+    except (AttributeError, TypeError, KeyError) as exc:
+        # labstand.fit's result changed shape: say so rather than lose the whole report
+        log.warning("cannot show the fit of %s: %s", block, exc)
+        page.note(f"No updated model for {block}: its fit result has an unexpected form ({type(exc).__name__}: "
+                  f"{exc}). The comparison below uses the nominal FE model.")
+        return None
+
+
+def _show_fit(page: Page, archive: SessionArchive, block: str, fit: Any,
+              n_elements: int) -> tuple[np.ndarray, Callable[[float], np.ndarray]]:
     result = fit.result
     page.heading(f"{block}: FE model updated to the measurement (labstand.fit)", 3)
     page.table(Table(headers=("parameter", "initial", "fitted", "1σ", "unit", "at bound"), rows=tuple(
