@@ -147,6 +147,7 @@ def test_archive_block_is_fitted_from_its_nominal_tension(tmp_path):
                       design=replace(truth, tension_N=9.5, patch=replace(truth.patch, leading_edge_m=0.016)))
     assert fit.block == block and fit.tension_nominal_N == 9.5
     assert fit.reference == "drive_monitor_V" and fit.input_scale == pytest.approx(100.0)
+    assert fit.n_averages == N_AVERAGES  # from the plan details
     r = fit.result
     assert r.parameter("tension_N").initial == 9.5
     assert r.parameter("tension_N").value == pytest.approx(9.0, rel=0.01)

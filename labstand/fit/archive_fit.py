@@ -42,6 +42,7 @@ class ArchiveFit:
     reference : the FRFs' drive record ('drive_monitor_V' or 'drive_command_V')
     input_scale : PZT volts per FRF reference volt used for the model [V/V]
     tension_readings_N : load-cell readings of the block's points (before and after each) [N]
+    n_averages : averages per FRF used for the coherence weights (None: unknown, weights relative)
     result : the update result
     """
 
@@ -51,12 +52,14 @@ class ArchiveFit:
     reference: str
     input_scale: float
     tension_readings_N: tuple[float, ...]
+    n_averages: int | None
     result: UpdateResult
 
     def as_dict(self) -> dict:
         out = self.result.as_dict()
         out.update({"archive": self.directory, "block": self.block, "tension_nominal_N": self.tension_nominal_N,
-                    "reference": self.reference, "input_scale_V_per_V": self.input_scale})
+                    "reference": self.reference, "input_scale_V_per_V": self.input_scale,
+                    "n_averages": self.n_averages, "n_points": int(self.result.point_rms.size)})
         return out
 
 
@@ -85,10 +88,13 @@ def input_scale_for(reference: str, rig_config: Mapping[str, Any]) -> float:
 
 
 def _n_averages(details: Mapping[str, Any]) -> int | None:
-    for key in ("n_averages", "averages", "n_bursts", "bursts"):
-        value = details.get(key)
-        if isinstance(value, (int, float)) and value >= 1:
-            return int(value)
+    """Averages per FRF from the plan details (top level or its ``acquisition`` table)."""
+    acquisition = details.get("acquisition")
+    for where in (details, acquisition if isinstance(acquisition, Mapping) else {}):
+        for key in ("n_averages", "averages", "n_bursts", "bursts"):
+            value = where.get(key)
+            if isinstance(value, (int, float)) and not isinstance(value, bool) and value >= 1:
+                return int(value)
     return None
 
 
@@ -153,4 +159,5 @@ def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
                       band_Hz=band_Hz, drive="amplifier", amplifier_gain=scale, n_averages=n_avg,
                       tension_prior=tension_prior, **kwargs)
     return ArchiveFit(directory=str(directory), block=block, tension_nominal_N=float(tension),
-                      reference=reference, input_scale=scale, tension_readings_N=readings, result=result)
+                      reference=reference, input_scale=scale, tension_readings_N=readings, n_averages=n_avg,
+                      result=result)
