@@ -14,7 +14,7 @@ import pytest
 import scipy.signal
 
 from labstand.archive import SessionArchive
-from labstand.errors import ConfigError, InstrumentError, InstrumentTimeout, SafetyLimitError
+from labstand.errors import ConfigError, InstrumentTimeout, SafetyLimitError
 from labstand.hal import BurstRecord, Channel, InstrumentBase, MonitorCheck, VoltageBudget
 from labstand.rig import Rig, TableSchema
 from labstand.scan import (AcquisitionSettings, ChirpSpec, Progress, QualityGate, ScanPlan, TensionNotSetError,
