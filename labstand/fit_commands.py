@@ -86,8 +86,9 @@ def cmd_fit(args) -> int:
         print(json.dumps(fit.as_dict(), indent=2))
         return 0
     r = fit.result
-    print(f"fit of {fit.directory} block {fit.block} (nominal {fit.tension_nominal_N:g} N, FRFs per "
-          f"{fit.reference}, x{fit.input_scale:g} to PZT volts) in {r.elapsed_s:.2f} s")
+    print(f"fit of {fit.directory} block {fit.block} (nominal {fit.tension_nominal_N:g} N; FRFs from "
+          f"{fit.reference}, {fit.input_scale:g} PZT volts per FRF volt; {r.point_rms.size} points) "
+          f"in {r.elapsed_s:.2f} s")
     print(f"{'parameter':<24} {'value ± std':>26} {'unit':<8} {'start':>10}")
     for p in r.parameters:
         flag = "  at bound" if p.at_bound else ""

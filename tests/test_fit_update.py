@@ -120,7 +120,7 @@ def test_parameter_names_and_bounds_are_checked():
     assert ParameterVector(NOMINAL, ("patch_position_m",)).bounds_phys[0][1] == pytest.approx(0.218 - 0.038)
 
 
-def _write_archive(directory, H, coh, tension_N: float, readings_N: tuple[float, float]):
+def _write_archive(directory, H, coh, tension_N: float, readings_N: tuple[float, float], quality=None):
     plan = ArchivePlan(x_m=tuple(X_M), tensions_N=(tension_N,), details={"averages": N_AVERAGES})
     block = block_name(tension_N)
     rig = {"amplifier": {"gain": 50.0, "monitor_ratio": 0.01}}
@@ -133,7 +133,8 @@ def _write_archive(directory, H, coh, tension_N: float, readings_N: tuple[float,
             frf = FrfData(f_Hz=F_HZ, H1=H[i], H2=H[i], coherence=coh[i], reference="drive_monitor_V")
             attempt = Attempt(bursts=bursts, frf=frf, passed=True, reason="", min_coherence=float(coh[i, 1:].min()),
                               tension_before_N=readings_N[0], tension_after_N=readings_N[1],
-                              vibrometer_range_m_s_per_V=0.005, started_utc=now, finished_utc=now)
+                              vibrometer_range_m_s_per_V=0.005, started_utc=now, finished_utc=now,
+                              quality=quality or {})
             archive.write_point(PointRecord(block, tension_N, i, float(x), "ok", "", (attempt,)))
     return block
 
@@ -162,3 +163,14 @@ def test_archive_block_is_fitted_from_its_nominal_tension(tmp_path):
     assert default.design == StripDesign(tension_N=9.5, patch=replace(StripDesign().patch, actuator_scale=scale))
     with pytest.raises(ConfigError, match="no such block"):
         fit_archive(tmp_path / "s", block="T1p00N")
+
+
+def test_archive_frfs_per_amplifier_input_volt(tmp_path):
+    """'labstand run' converts the monitor to amplifier-input volts and records the factor: H per input volt."""
+    truth = replace(TRUE, tension_N=9.0)
+    H, coh = measured(truth, pzt_volts_per_reference=50.0, seed=6)
+    _write_archive(tmp_path / "s", H, coh, tension_N=9.0, readings_N=(9.0, 9.0),
+                   quality={"drive_input_V_per_monitor_V": 1.0 / (0.01 * 50.0)})
+    fit = fit_archive(tmp_path / "s", free="actuator", design=truth, max_nfev=5)
+    assert fit.reference == "drive_monitor_V" and fit.input_scale == pytest.approx(50.0)
+    assert fit.result.parameter("actuator_scale").value == pytest.approx(1.0, rel=0.01)

@@ -1,14 +1,17 @@
 """Fit one block of a session archive: read its FRFs, build the nominal model, run the update.
 
 The nominal model is :class:`~labstand.model.StripDesign` with its defaults at the block's
-nominal tension. What the FRFs are per volt of is read from the archive: points store FRFs against
-the amplifier's voltage monitor (``drive_monitor_V``, monitor volts = ``monitor_ratio`` x PZT
-volts) or against the commanded source output (``drive_command_V``, amplifier-input volts, PZT
-volts = ``gain`` x that); both factors come from the rig configuration stored in the archive.
+nominal tension. What the FRFs are per volt of is read from the archive: ``labstand run``
+computes H1 from the amplifier's voltage monitor converted to amplifier-input volts (the point's
+quality metrics record ``drive_input_V_per_monitor_V``), so its FRFs are per amplifier-input volt
+(PZT volts = ``gain`` x that), as are FRFs against the commanded output (``drive_command_V``); an
+FRF against the raw monitor (``drive_monitor_V`` without that record) is per monitor volt (monitor
+volts = ``monitor_ratio`` x PZT volts). Both factors come from the archived rig configuration.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 from collections.abc import Mapping, Sequence
@@ -68,10 +71,15 @@ def _amplifier_config(rig: Mapping[str, Any]) -> Mapping[str, Any]:
     return amp if isinstance(amp, Mapping) else {}
 
 
-def input_scale_for(reference: str, rig_config: Mapping[str, Any]) -> float:
-    """PZT volts per volt of the FRF's reference record, from the archived rig configuration."""
+def input_scale_for(reference: str, rig_config: Mapping[str, Any], *, monitor_converted: bool = False) -> float:
+    """PZT volts per volt of the FRF's reference, from the archived rig configuration.
+
+    ``monitor_converted``: the FRF was computed from the monitor record converted to amplifier-input
+    volts (what ``labstand run`` does; its points record ``drive_input_V_per_monitor_V``), so it is
+    per amplifier-input volt like a ``drive_command_V`` FRF.
+    """
     amp = _amplifier_config(rig_config)
-    if reference == "drive_monitor_V":
+    if reference == "drive_monitor_V" and not monitor_converted:
         ratio = float(amp.get("monitor_ratio", DEFAULT_MONITOR_RATIO))
         if "monitor_ratio" not in amp:
             log.warning("rig configuration has no amplifier.monitor_ratio; assuming %g", ratio)
@@ -79,12 +87,22 @@ def input_scale_for(reference: str, rig_config: Mapping[str, Any]) -> float:
             raise ConfigError("monitor ratio must be positive", key="rig_config.amplifier.monitor_ratio",
                               value=ratio, allowed="> 0 V/V")
         return 1.0 / ratio
-    if reference == "drive_command_V":
+    if reference in ("drive_command_V", "drive_monitor_V"):
         gain = float(amp.get("gain", DEFAULT_AMPLIFIER_GAIN))
         if "gain" not in amp:
             log.warning("rig configuration has no amplifier.gain; assuming %g", gain)
         return gain
     raise DataFormatError(f"unknown FRF reference {reference!r}; expected drive_monitor_V or drive_command_V")
+
+
+def _monitor_converted(attrs: Mapping[str, Any]) -> bool:
+    """Whether a point's FRF is per amplifier-input volt though computed from the monitor record."""
+    text = attrs.get("quality_json")
+    try:
+        quality = json.loads(text) if isinstance(text, str) and text else {}
+    except json.JSONDecodeError:
+        raise DataFormatError(f"{attrs.get('file', 'point')}: quality_json is not valid JSON") from None
+    return isinstance(quality, dict) and quality.get("drive_input_V_per_monitor_V") is not None
 
 
 def _n_averages(details: Mapping[str, Any]) -> int | None:
@@ -139,7 +157,11 @@ def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
         raise DataFormatError(f"{directory}: block {block} mixes FRF references {sorted(references)}; "
                               "reprocess the points against one drive record")
     reference = references.pop()
-    scale = input_scale_for(reference, archive.metadata.rig_config)
+    converted = {_monitor_converted(attrs) for attrs, _ in pairs}
+    if len(converted) != 1:
+        raise DataFormatError(f"{directory}: block {block} mixes FRFs per monitor volt and per amplifier-input "
+                              "volt; reprocess the points alike")
+    scale = input_scale_for(reference, archive.metadata.rig_config, monitor_converted=converted.pop())
     mat = archive.frf_matrix(block, estimator=estimator)
     readings = tuple(float(v) for a, _ in pairs for v in (a.get("tension_before_N"), a.get("tension_after_N"))
                      if v is not None and np.isfinite(v))
