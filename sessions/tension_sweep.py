@@ -38,17 +38,17 @@ from labstand.scan import (PAPER_TENSIONS_N, AcquisitionSettings, ChirpSpec, Qua
 HERE = Path(__file__).resolve().parent
 
 
-def build_plan(points: int = 20, averages: int = 10, tensions_N: tuple[float, ...] = PAPER_TENSIONS_N,
-               simulated: bool = True) -> ScanPlan:
+def build_plan(points: int = 20, averages: int = 10,
+               tensions_N: tuple[float, ...] = PAPER_TENSIONS_N) -> ScanPlan:
     """The sweep: the paper's chirp at every tension, 20 points, 10 bursts each."""
     return ScanPlan(
         x_m=equally_spaced_points(points, 0.218),
         tensions_N=tensions_N,
         excitation=ChirpSpec(f_start_Hz=0.1, f_stop_Hz=325.0, amplitude_V=0.5),
         acquisition=AcquisitionSettings(fs_Hz=2048.0, record_s=4.0, averages=averages, settle_s=0.5),
-        # modes 1-3; on the simulated rig the monitor passes the DAQ's low-pass, so its gain check is off there
+        # modes 1-3; the monitor read-back is checked through the rig's [conditioning] low-pass
         quality=QualityGate(band_Hz=(50.0, 320.0), min_coherence=0.7, coherence_quantile=0.2, max_retries=2,
-                            check_monitor=not simulated),
+                            check_monitor=True),
         tension_settle_s=30.0,
     )
 
@@ -74,8 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.resume:
             result = run_session(resume=args.resume)
         else:
-            simulated = Path(args.rig).name.startswith("sim")
-            plan = build_plan(args.points, args.averages, simulated=simulated)
+            plan = build_plan(args.points, args.averages)
             session = make_session(plan, args.rig, name="tension_sweep", seed=args.seed)
             print(plan.describe())
             result = run_session(session, out=args.out)

@@ -110,6 +110,9 @@ class SimWorld:
         self.last_burst: dict[str, Any] = {}
         self._overrange_left = self.vibrometer.faults.overrange_bursts
         self._jump_time_s: float | None = None
+        # the tensioner: the set point and the moment creep starts from (moved by set_tension_N)
+        self._tension_set_N = float(self.config.tension_N)
+        self._creep_origin_s = float(self.config.start_time_s)
         self._models: OrderedDict[float, StripModel] = OrderedDict()
         self._model_tension_N: float | None = None
         self._responses: OrderedDict[tuple[Any, ...], np.ndarray] = OrderedDict()
@@ -169,9 +172,9 @@ class SimWorld:
         """True tension at virtual time ``t_s`` (default now), N: initial − creep + any jump that fired."""
         t = self.clock.now_s() if t_s is None else float(t_s)
         c = self.config
-        tension = c.tension_N
+        tension = self._tension_set_N
         if c.creep_N:
-            tension -= c.creep_N * -np.expm1(-(t - c.start_time_s) / c.creep_time_constant_s)
+            tension -= c.creep_N * -np.expm1(-max(t - self._creep_origin_s, 0.0) / c.creep_time_constant_s)
         if self._jump_time_s is not None and t >= self._jump_time_s:
             tension += c.tension_jump_N
         return float(tension)
@@ -299,6 +302,17 @@ class SimWorld:
             stop = min(volts.size, start + length)
             volts[start:stop] = vib.dropout_noise_V * self.rng.standard_normal(stop - start)
         return len(segments)
+
+    def set_tension_N(self, tension_N: float) -> None:
+        """The tensioner (labstand.scan.TensionActuator): the lead screw is turned until the strip
+        carries ``tension_N``; the Kapton's creep restarts from this moment. A scripted tension jump
+        that already fired stays in force."""
+        tension = float(tension_N)
+        if not (np.isfinite(tension) and tension > 0):
+            raise ValueError(f"tension must be a positive number of newtons, got {tension_N!r}")
+        self._tension_set_N = tension
+        self._creep_origin_s = self.clock.now_s()
+        log.info("sim tensioner: strip set to %.4g N", tension)
 
     # -- reporting -----------------------------------------------------------------------------
     def reseed(self, seed: int) -> None:

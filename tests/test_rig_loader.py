@@ -174,3 +174,24 @@ def test_backend_without_schema_passes_keys_through(tmp_path, caplog):
     cfg = load_rig(p, backends={"plain": plain})
     assert cfg.roles["daq"].settings == {"anything": 1}
     assert "declares no schema" in caplog.text
+
+
+def test_conditioning_table_validated_and_recorded(tmp_path):
+    cfg = load_rig(LAB)
+    assert cfg.conditioning["low_pass_cutoff_Hz"] == 350.0
+    assert tuple(cfg.conditioning["channels"]) == ("drive_monitor", "velocity")
+    assert cfg.snapshot()["conditioning"]["low_pass_kind"] == "butterworth"
+    expect_error(tmp_path, """
+        [conditioning]
+        low_pass_cutoff_Hz = 350.0
+        low_pass_kind = "chebyshev"
+        """, "conditioning.low_pass_kind", "chebyshev", "butterworth")
+    expect_error(tmp_path, """
+        [conditioning]
+        low_pass_cutoff_Hz = 350.0
+        channels = ["drive_monitor", "strain"]
+        """, "conditioning.channels", "strain")
+    expect_error(tmp_path, """
+        [conditioning]
+        low_pass_order = 4
+        """, "conditioning.low_pass_cutoff_Hz")

@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +46,7 @@ band_Hz = [50.0, 320.0]
 min_coherence = 0.5
 coherence_quantile = 0.2
 max_retries = 1
-check_monitor = false
+check_monitor = true
 {extra}""")
     return path
 
@@ -176,30 +175,14 @@ def test_kill_minus_9_mid_scan_then_resume(tmp_path):
     assert starts[-1]["first_point"] == len(done) and starts[-1]["resumed"] is True
 
 
-class WorldTension:
-    """Test stand-in for the tensioner the simulated world lacks (see the report): resets the world's tension."""
-
-    def __init__(self, world) -> None:
-        self.world = world
-
-    def set_tension_N(self, tension_N: float) -> None:
-        self.world.config = replace(self.world.config, tension_N=float(tension_N), creep_N=0.0)
-
-
 @needs_sim
 def test_tension_sweep_sets_each_block_in_the_world(tmp_path):
-    from sim_backends.backends import SHARED_KEY, factory
-
-    def with_tensioner(role, config, context):
-        instrument = factory(role, config, context)
-        context.shared.setdefault("tensioner", WorldTension(context.shared[SHARED_KEY]))
-        return instrument
-
+    # the simulated world is the rig's tensioner (labstand.scan.TensionActuator)
     path = small_session(tmp_path, count=2, averages=2)
     path.write_text(path.read_text().replace("nominal_N = 10.5", "nominal_N = [6.9, 8.8, 10.5, 12.0]"))
     session = load_session(path)
     assert session.plan.tensions_N == PAPER_TENSIONS_N
-    result = run_session(session, out=tmp_path / "sweep", backends={"sim": with_tensioner}, progress=False)
+    result = run_session(session, out=tmp_path / "sweep", progress=False)
     assert result.status == "complete" and len(result.points) == 8
     archive = SessionArchive.open(result.archive)
     assert archive.blocks() == ("T6p90N", "T8p80N", "T10p50N", "T12p00N")

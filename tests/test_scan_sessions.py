@@ -54,7 +54,7 @@ def test_lab_session_passes_the_lab_rigs_limits_on_fakes():
 def test_python_script_builds_the_toml_plan():
     script = _script()
     toml = load_session(SESSIONS / "tension_sweep.toml")
-    plan = script.build_plan(simulated=True)
+    plan = script.build_plan()
     assert plan == toml.plan and plan.tensions_N == PAPER_TENSIONS_N
     session = make_session(plan, SESSIONS / "rigs" / "sim.toml", name="tension_sweep", seed=5)
     assert session.plan == plan and session.seed == 5 and session.rig_path == toml.rig_path

@@ -120,3 +120,16 @@ def test_daq_range_clip_sets_channel_flag():
     assert rec["drive_monitor"].clipped and not rec["velocity"].clipped
     assert rec["drive_monitor"].range == (-0.1, 0.1)
     assert np.max(np.abs(rec["drive_monitor"].samples)) <= 0.1
+
+
+def test_tensioner_sets_the_true_tension_and_restarts_creep():
+    world = SimWorld(replace(TRUE, creep_N=0.2, creep_time_constant_s=300.0))
+    world.clock.advance(900.0)
+    assert world.tension_N() < 10.2 - 0.15
+    world.set_tension_N(6.9)
+    assert world.tension_N() == pytest.approx(6.9)
+    world.clock.advance(300.0)
+    assert world.tension_N() == pytest.approx(6.9 - 0.2 * (1 - np.exp(-1.0)))
+    assert world.model_tension_N is None or world.model().design.tension_N == pytest.approx(world.tension_N(), abs=0.01)
+    with pytest.raises(ValueError, match="positive"):
+        world.set_tension_N(-1.0)

@@ -28,6 +28,16 @@ BIMORPH_SCHEMA = TableSchema({
                              doc="largest voltage the bimorph may see, V"),
     "capacitance_F": Field("float", min=0.0, max=1e-3, doc="bimorph capacitance, F"),
 })
+CONDITIONING_CHANNELS: tuple[str, ...] = ("drive_monitor", "velocity", "drive_out")
+CONDITIONING_SCHEMA = TableSchema({
+    "low_pass_kind": Field("str", default="butterworth", choices=("butterworth", "bessel"),
+                           doc="response of the analog low-pass ahead of the DAQ (Ithaco 4302: CHECK)"),
+    "low_pass_order": Field("int", default=4, min=1, max=10, doc="filter order (CHECK)"),
+    "low_pass_cutoff_Hz": Field("float", required=True, min=1.0, max=1e6, doc="-3 dB frequency, Hz"),
+    "channels": Field("str_list", default=["drive_monitor", "velocity"], choices=CONDITIONING_CHANNELS,
+                      doc="DAQ channels that pass through it; the same filter must be on the drive reference "
+                          "and the velocity, or its response enters the FRF"),
+})
 RIG_SCHEMA = TableSchema({
     "name": Field("str", doc="a name for the rig"),
     "description": Field("str"),
@@ -56,6 +66,8 @@ class RigConfig:
         Present roles, in ``ROLES`` order.
     bimorph : Mapping[str, float] or None
         ``rated_voltage_V`` and optionally ``capacitance_F``.
+    conditioning : Mapping[str, Any] or None
+        The analog low-pass ahead of the DAQ (``[conditioning]``): kind, order, cutoff, channels.
     rig : Mapping[str, str]
         The optional ``[rig]`` table (name, description).
     """
@@ -64,12 +76,15 @@ class RigConfig:
     roles: Mapping[str, RoleConfig]
     bimorph: Mapping[str, float] | None
     rig: Mapping[str, Any]
+    conditioning: Mapping[str, Any] | None = None
 
     def snapshot(self) -> dict[str, Any]:
         """A JSON-serializable copy of the configuration, for the session archive."""
         out: dict[str, Any] = {"rig": dict(self.rig), "path": str(self.path) if self.path else None}
         if self.bimorph is not None:
             out["bimorph"] = dict(self.bimorph)
+        if self.conditioning is not None:
+            out["conditioning"] = _plain(self.conditioning)
         for role, rc in self.roles.items():
             out[role] = {"backend": rc.backend, **_plain(rc.settings)}
         return out
@@ -122,7 +137,7 @@ def validate_rig(data: Mapping[str, Any], *, path: Path | None = None,
                  backends: Mapping[str, Callable[..., Any]] | None = None) -> RigConfig:
     """Validate an already parsed rig mapping (see :func:`load_rig`)."""
     file = str(path) if path is not None else "<rig>"
-    allowed_tables = ("rig", "bimorph", *ROLES)
+    allowed_tables = ("rig", "bimorph", "conditioning", *ROLES)
     for key, value in data.items():
         if key not in allowed_tables:
             raise ConfigError("unknown table", file=file, key=key, value=value if not isinstance(value, Mapping)
@@ -130,6 +145,8 @@ def validate_rig(data: Mapping[str, Any], *, path: Path | None = None,
     rig = RIG_SCHEMA.validate(data.get("rig", {}), file=file, prefix="rig")
     bimorph = (BIMORPH_SCHEMA.validate(data["bimorph"], file=file, prefix="bimorph")
                if "bimorph" in data else None)
+    conditioning = (CONDITIONING_SCHEMA.validate(data["conditioning"], file=file, prefix="conditioning")
+                    if "conditioning" in data else None)
     roles: dict[str, RoleConfig] = {}
     for role in ROLES:
         if role not in data:
@@ -155,4 +172,5 @@ def validate_rig(data: Mapping[str, Any], *, path: Path | None = None,
         roles[role] = RoleConfig(role=role, backend=name, settings=_freeze(settings), factory=factory)
     return RigConfig(path=path, roles=MappingProxyType(roles),
                      bimorph=MappingProxyType(bimorph) if bimorph is not None else None,
-                     rig=MappingProxyType(rig))
+                     rig=MappingProxyType(rig),
+                     conditioning=_freeze(conditioning) if conditioning is not None else None)

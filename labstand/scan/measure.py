@@ -28,6 +28,7 @@ from labstand.errors import InstrumentError
 from labstand.hal.records import BurstRecord
 from labstand.scan.capabilities import SettleClock
 from labstand.scan.plan import ScanPlan
+from labstand.signals.analog import LowPassSpec, discretise_low_pass
 from labstand.signals.frf import estimate_frf
 
 log = logging.getLogger(__name__)
@@ -123,6 +124,7 @@ def acquire_bursts(rig: Any, plan: ScanPlan, command_V: np.ndarray, sensitivity_
     errors: list[float] = []
     gains: list[float] = []
     monitor_ok = True
+    conditioned_like_monitor = monitor_conditioning(rig, plan.acquisition.fs_Hz)
     for b in range(n_b):
         record = fire_burst(rig, plan)
         over.append(bool(rig.vibrometer.overrange()))
@@ -131,13 +133,29 @@ def acquire_bursts(rig: Any, plan: ScanPlan, command_V: np.ndarray, sensitivity_
         cmd[b] = record["drive_out"].samples if "drive_out" in record else command_V
         mon[b] = record["drive_monitor"].samples
         vel[b] = record["velocity"].samples * sensitivity_m_s_per_V
-        check = rig.amplifier.check_monitor(cmd[b], mon[b])
+        check = rig.amplifier.check_monitor(conditioned_like_monitor(cmd[b]), mon[b])
         errors.append(float(check.rel_error))
         gains.append(float(check.gain_estimate))
         monitor_ok = monitor_ok and bool(check.ok)
     return BurstSet(drive_command_V=cmd, drive_monitor_V=mon, velocity_m_s=vel, overrange=tuple(over),
                     clipped_channels=tuple(sorted(clipped)), monitor_errors=tuple(errors), monitor_ok=monitor_ok,
                     monitor_gain_estimate=float(np.median(gains)))
+
+
+def monitor_conditioning(rig: Any, fs_Hz: float) -> Callable[[np.ndarray], np.ndarray]:
+    """What the monitor's analog path does to gain x input before the DAQ samples it.
+
+    The monitor is the drive reference of H1, so it passes the same low-pass as the velocity (the
+    rig file's ``[conditioning]``). The read-back check must compare it with gain x input through that
+    filter, or the filter's phase alone fails every burst. Identity when the monitor is unfiltered.
+    """
+    config = getattr(rig, "config", None)
+    conditioning = getattr(config, "conditioning", None)
+    if not conditioning or "drive_monitor" not in conditioning["channels"]:
+        return lambda u: u
+    spec = LowPassSpec(cutoff_Hz=float(conditioning["low_pass_cutoff_Hz"]),
+                       order=int(conditioning["low_pass_order"]), kind=str(conditioning["low_pass_kind"]))
+    return discretise_low_pass(spec, float(fs_Hz)).apply
 
 
 def monitor_to_input_scale(rig: Any) -> float:

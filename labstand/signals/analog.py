@@ -1,0 +1,89 @@
+"""Analog signal conditioning (the paper's Ithaco 350 Hz low-pass), discretised exactly.
+
+The analog Butterworth or Bessel prototype becomes a discrete filter by the first-order-hold
+(triangle) discretisation: for an input that is piecewise linear between samples the discrete output
+equals the analog output at the sample instants. Two users need the same filter: the simulated DAQ
+(the physics ahead of its ADC) and the orchestrator's monitor read-back check, which must pass gain x
+input through the same low-pass as the monitor before comparing them.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from scipy import signal
+
+from labstand.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+LOW_PASS_KINDS: tuple[str, ...] = ("butterworth", "bessel")
+
+
+@dataclass(frozen=True)
+class LowPassSpec:
+    """An analog low-pass, -3 dB at ``cutoff_Hz`` (Bessel normalised to -3 dB there too)."""
+
+    cutoff_Hz: float = 350.0
+    order: int = 4
+    kind: str = "butterworth"
+
+    def __post_init__(self) -> None:
+        if self.kind not in LOW_PASS_KINDS:
+            raise ConfigError("unknown low-pass kind", key="kind", value=self.kind,
+                              allowed=", ".join(LOW_PASS_KINDS))
+        if not (1 <= int(self.order) <= 10) or int(self.order) != self.order:
+            raise ConfigError("low-pass order must be an integer 1..10", key="order", value=self.order)
+        if not self.cutoff_Hz > 0:
+            raise ConfigError("low-pass cutoff must be > 0 Hz", key="cutoff_Hz", value=self.cutoff_Hz)
+
+
+@dataclass(frozen=True)
+class DiscreteLowPass:
+    """A low-pass as second-order sections at one sample rate (``sos`` for scipy.signal.sosfilt)."""
+
+    sos: np.ndarray
+    fs_Hz: float
+    spec: LowPassSpec
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        """Filter along the last axis from rest (zero initial state)."""
+        return signal.sosfilt(self.sos, x, axis=-1)
+
+    def frequency_response(self, f_Hz: np.ndarray) -> np.ndarray:
+        """Discrete response at ``f_Hz`` (complex)."""
+        _, h = signal.sosfreqz(self.sos, worN=np.asarray(f_Hz, dtype=float), fs=self.fs_Hz)
+        return h
+
+
+def analog_prototype(spec: LowPassSpec) -> tuple[np.ndarray, np.ndarray, float]:
+    """Zeros, poles (rad/s) and gain of the analog low-pass."""
+    wc = 2.0 * np.pi * spec.cutoff_Hz
+    if spec.kind == "butterworth":
+        return signal.butter(spec.order, wc, analog=True, output="zpk")
+    return signal.bessel(spec.order, wc, analog=True, output="zpk", norm="mag")
+
+
+@lru_cache(maxsize=32)
+def discretise_low_pass(spec: LowPassSpec, fs_Hz: float) -> DiscreteLowPass:
+    """First-order-hold discretisation of the analog low-pass at ``fs_Hz``.
+
+    The discrete poles are exp(p dt) exactly; the zeros come from the FOH state-space model and the
+    gain is set so that the DC gain is the analog one (1).
+    """
+    if not spec.cutoff_Hz < fs_Hz / 2.0:
+        raise ConfigError("the low-pass cutoff must be below the Nyquist frequency", key="cutoff_Hz",
+                          value=spec.cutoff_Hz, allowed=f"< {fs_Hz / 2:g} Hz at fs = {fs_Hz:g} Hz")
+    z, p, k = analog_prototype(spec)
+    A, B, C, D = signal.zpk2ss(z, p, k)
+    Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, B, C, D), 1.0 / fs_Hz, method="foh")
+    zd, _pd, _kd = signal.ss2zpk(Ad, Bd, Cd, Dd)
+    pd = np.exp(p / fs_Hz)
+    zd = zd[np.isfinite(zd)]
+    dc = float(np.real(np.prod(1.0 - zd) / np.prod(1.0 - pd))) if zd.size else float(np.real(1.0 / np.prod(1.0 - pd)))
+    sos = signal.zpk2sos(zd, pd, 1.0 / dc)
+    log.debug("low-pass %s discretised at %g Hz: %d sections", spec, fs_Hz, sos.shape[0])
+    return DiscreteLowPass(sos=sos, fs_Hz=float(fs_Hz), spec=spec)
