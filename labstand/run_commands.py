@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 from typing import Any
 
 
@@ -28,8 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     run.add_argument("--plan", action="store_true", help="print the plan and exit (nothing is opened)")
     run.add_argument("--no-report", action="store_true",
-                     help="do not build the session report afterwards (accepted; the report step is not "
-                          "part of `run` yet)")
+                     help="do not build the session report (ARCHIVE/report/index.html) afterwards")
     run.set_defaults(func=run_command)
 
     rep = subparsers.add_parser(
@@ -84,13 +84,33 @@ def run_command(args: argparse.Namespace) -> int:
         if hint:
             print(f"labstand run: stopped, the drive is at 0 V{hint}", file=sys.stderr)
         raise
+    report = None if args.no_report else _build_report(result.archive)
     if args.json:
         out = result.as_json()
+        out["report"] = None if report is None else str(report)
         json.dump(out, sys.stdout, allow_nan=False)
         sys.stdout.write("\n")
     else:
         print(result.summary())
+        if report is not None:
+            print(f"report: {report}")
     return 0
+
+
+def _build_report(archive_dir) -> Path | None:
+    """The session report after a run. The measurement is already safe on disk, so a failing report
+    is said loudly but does not turn a finished run into an error."""
+    import logging
+
+    from labstand.report import build_report
+
+    try:
+        return build_report(archive_dir)
+    except Exception as exc:  # noqa: BLE001 - any report defect must not hide a finished measurement
+        logging.getLogger(__name__).exception("report failed")
+        print(f"labstand run: the report could not be built ({type(exc).__name__}: {exc}); the archive is "
+              f"complete: retry with  labstand report {archive_dir}", file=sys.stderr)
+        return None
 
 
 def _resume_hint(exc: BaseException) -> str:

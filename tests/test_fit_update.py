@@ -120,7 +120,8 @@ def test_parameter_names_and_bounds_are_checked():
     assert ParameterVector(NOMINAL, ("patch_position_m",)).bounds_phys[0][1] == pytest.approx(0.218 - 0.038)
 
 
-def _write_archive(directory, H, coh, tension_N: float, readings_N: tuple[float, float], quality=None):
+def _write_archive(directory, H, coh, tension_N: float, readings_N: tuple[float, float], quality=None,
+                   reference="drive_monitor_V"):
     plan = ArchivePlan(x_m=tuple(X_M), tensions_N=(tension_N,), details={"averages": N_AVERAGES})
     block = block_name(tension_N)
     rig = {"amplifier": {"gain": 50.0, "monitor_ratio": 0.01}}
@@ -130,7 +131,7 @@ def _write_archive(directory, H, coh, tension_N: float, readings_N: tuple[float,
     with SessionArchive.create(directory, session_config={"name": "fit test"}, rig_config=rig, seed=1,
                                simulated=True, identities={}, plan=plan) as archive:
         for i, x in enumerate(X_M):
-            frf = FrfData(f_Hz=F_HZ, H1=H[i], H2=H[i], coherence=coh[i], reference="drive_monitor_V")
+            frf = FrfData(f_Hz=F_HZ, H1=H[i], H2=H[i], coherence=coh[i], reference=reference)
             attempt = Attempt(bursts=bursts, frf=frf, passed=True, reason="", min_coherence=float(coh[i, 1:].min()),
                               tension_before_N=readings_N[0], tension_after_N=readings_N[1],
                               vibrometer_range_m_s_per_V=0.005, started_utc=now, finished_utc=now,
@@ -166,11 +167,11 @@ def test_archive_block_is_fitted_from_its_nominal_tension(tmp_path):
 
 
 def test_archive_frfs_per_amplifier_input_volt(tmp_path):
-    """'labstand run' converts the monitor to amplifier-input volts and records the factor: H per input volt."""
+    """'labstand run' converts the monitor to amplifier-input volts and says so: H per input volt."""
     truth = replace(TRUE, tension_N=9.0)
     H, coh = measured(truth, pzt_volts_per_reference=50.0, seed=6)
     _write_archive(tmp_path / "s", H, coh, tension_N=9.0, readings_N=(9.0, 9.0),
-                   quality={"drive_input_V_per_monitor_V": 1.0 / (0.01 * 50.0)})
+                   quality={"drive_input_V_per_monitor_V": 1.0 / (0.01 * 50.0)}, reference="amplifier_input_V")
     fit = fit_archive(tmp_path / "s", free="actuator", design=truth, max_nfev=5)
-    assert fit.reference == "drive_monitor_V" and fit.input_scale == pytest.approx(50.0)
+    assert fit.reference == "amplifier_input_V" and fit.input_scale == pytest.approx(50.0)
     assert fit.result.parameter("actuator_scale").value == pytest.approx(1.0, rel=0.01)

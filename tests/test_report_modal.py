@@ -54,6 +54,9 @@ def test_drive_scale_follows_the_reference_record():
     assert (monitor.drive, monitor.factor) == ("pzt", pytest.approx(50.0))
     command = drive_scale("drive_command_V", rig)
     assert (command.drive, command.amplifier_gain, command.factor) == ("amplifier", 40.0, 1.0)
+    measured_input = drive_scale("amplifier_input_V", rig)  # what labstand run writes
+    assert (measured_input.drive, measured_input.amplifier_gain, measured_input.factor) == ("amplifier", 40.0, 1.0)
+    assert "monitor" in measured_input.explanation
     unknown = drive_scale("drive_monitor_V", {})
     assert unknown.factor == 1.0 and "no monitor_ratio" in unknown.explanation
 

@@ -348,7 +348,7 @@ def test_clean_scan_measures_h1_from_the_monitor(tmp_path):
     assert archive.status == "complete" and archive.metadata.seed == 7
     point = archive.point("T10p50N", 1)
     frf = point.frf
-    assert frf.reference == "drive_monitor_V"
+    assert frf.reference == "amplifier_input_V"  # the monitor converted to amplifier-input volts
     sel = (frf.f_Hz >= 5) & (frf.f_Hz <= 320)
     true = bench.world.true_frf(frf.f_Hz[sel])
     assert np.allclose(frf.H1[sel], true, rtol=2e-3, atol=1e-4 * np.max(np.abs(true)))

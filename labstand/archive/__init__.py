@@ -12,12 +12,13 @@ Typical use by the orchestrator::
 
 from labstand.archive.errors import ArchiveError, ArchiveLockedError
 from labstand.archive.journal import EVENT_KINDS
-from labstand.archive.records import (POINT_STATUSES, ArchivePlan, Attempt, BurstData, FrfData, PointRecord,
-                                      block_name, utc_now)
+from labstand.archive.records import (FRF_REFERENCES, POINT_STATUSES, ArchivePlan, Attempt, BurstData, FrfData,
+                                      PointRecord, block_name, utc_now)
 from labstand.archive.session import END_STATUSES, FrfMatrix, SessionArchive, SessionMetadata
 
 __all__ = [
     "ArchiveError", "ArchiveLockedError", "ArchivePlan", "Attempt", "BurstData", "END_STATUSES", "EVENT_KINDS",
-    "FrfData", "FrfMatrix", "POINT_STATUSES", "PointRecord", "SessionArchive", "SessionMetadata", "block_name",
+    "FRF_REFERENCES", "FrfData", "FrfMatrix", "POINT_STATUSES", "PointRecord", "SessionArchive",
+    "SessionMetadata", "block_name",
     "utc_now",
 ]

@@ -67,6 +67,15 @@ def _as_array(name: str, value: object, *, ndim: int, complex_ok: bool = False) 
     return array
 
 
+#: What an FRF can be per volt of. The unit of H is (m/s) per volt of this record; readers (fit, report)
+#: turn it into PZT volts with the archived rig configuration (monitor_ratio, gain).
+FRF_REFERENCES: dict[str, str] = {
+    "amplifier_input_V": "amplifier-input volts measured through the amplifier monitor",
+    "drive_monitor_V": "volts of the amplifier monitor record",
+    "drive_command_V": "commanded amplifier-input volts",
+}
+
+
 @dataclass(frozen=True, eq=False)
 class BurstData:
     """The raw time records of every burst of one attempt, exactly as acquired.
@@ -130,7 +139,9 @@ class FrfData:
     coherence : ndarray, shape (n_f,)
         Ordinary coherence, 0..1.
     reference : str
-        Which record is the FRF's input: ``'drive_monitor_V'`` (default) or ``'drive_command_V'``.
+        What the FRF is per volt of (one of ``FRF_REFERENCES``): ``'amplifier_input_V'`` (amplifier-input
+        volts measured through the monitor, what ``labstand run`` writes), ``'drive_monitor_V'`` (monitor
+        volts) or ``'drive_command_V'`` (the commanded amplifier input).
     """
 
     f_Hz: np.ndarray
@@ -149,8 +160,8 @@ class FrfData:
         for name in ("H1", "H2", "coherence"):
             if getattr(self, name).shape[0] != n_f:
                 raise ValueError(f"{name} has {getattr(self, name).shape[0]} lines but f_Hz has {n_f}")
-        if self.reference not in ("drive_monitor_V", "drive_command_V"):
-            raise ValueError(f"reference must be 'drive_monitor_V' or 'drive_command_V', got {self.reference!r}")
+        if self.reference not in FRF_REFERENCES:
+            raise ValueError(f"reference must be one of {', '.join(FRF_REFERENCES)}, got {self.reference!r}")
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,12 +1,11 @@
 """Fit one block of a session archive: read its FRFs, build the nominal model, run the update.
 
 The nominal model is :class:`~labstand.model.StripDesign` with its defaults at the block's
-nominal tension. What the FRFs are per volt of is read from the archive: ``labstand run``
-computes H1 from the amplifier's voltage monitor converted to amplifier-input volts (the point's
-quality metrics record ``drive_input_V_per_monitor_V``), so its FRFs are per amplifier-input volt
-(PZT volts = ``gain`` x that), as are FRFs against the commanded output (``drive_command_V``); an
-FRF against the raw monitor (``drive_monitor_V`` without that record) is per monitor volt (monitor
-volts = ``monitor_ratio`` x PZT volts). Both factors come from the archived rig configuration.
+nominal tension. What the FRFs are per volt of is each FRF's ``reference``
+(labstand.archive.FRF_REFERENCES): ``labstand run`` writes ``amplifier_input_V`` (the monitor
+converted to amplifier-input volts: PZT volts = ``gain`` x that), as is ``drive_command_V``; an FRF
+per raw monitor volt (``drive_monitor_V``) has monitor volts = ``monitor_ratio`` x PZT volts. Both
+factors come from the archived rig configuration.
 """
 
 from __future__ import annotations
@@ -20,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from labstand.archive import SessionArchive
+from labstand.archive import FRF_REFERENCES, SessionArchive
 from labstand.errors import ConfigError, DataFormatError
 from labstand.fit.update import DEFAULT_BAND_HZ, DEFAULT_FREE, TensionPrior, UpdateResult, fit_frfs
 from labstand.model.design import StripDesign
@@ -71,15 +70,11 @@ def _amplifier_config(rig: Mapping[str, Any]) -> Mapping[str, Any]:
     return amp if isinstance(amp, Mapping) else {}
 
 
-def input_scale_for(reference: str, rig_config: Mapping[str, Any], *, monitor_converted: bool = False) -> float:
-    """PZT volts per volt of the FRF's reference, from the archived rig configuration.
-
-    ``monitor_converted``: the FRF was computed from the monitor record converted to amplifier-input
-    volts (what ``labstand run`` does; its points record ``drive_input_V_per_monitor_V``), so it is
-    per amplifier-input volt like a ``drive_command_V`` FRF.
-    """
+def input_scale_for(reference: str, rig_config: Mapping[str, Any]) -> float:
+    """PZT volts per volt of the FRF's reference (labstand.archive.FRF_REFERENCES), from the archived
+    rig configuration: 1/monitor_ratio for monitor volts, the gain for amplifier-input volts."""
     amp = _amplifier_config(rig_config)
-    if reference == "drive_monitor_V" and not monitor_converted:
+    if reference == "drive_monitor_V":
         ratio = float(amp.get("monitor_ratio", DEFAULT_MONITOR_RATIO))
         if "monitor_ratio" not in amp:
             log.warning("rig configuration has no amplifier.monitor_ratio; assuming %g", ratio)
@@ -87,22 +82,12 @@ def input_scale_for(reference: str, rig_config: Mapping[str, Any], *, monitor_co
             raise ConfigError("monitor ratio must be positive", key="rig_config.amplifier.monitor_ratio",
                               value=ratio, allowed="> 0 V/V")
         return 1.0 / ratio
-    if reference in ("drive_command_V", "drive_monitor_V"):
+    if reference in ("drive_command_V", "amplifier_input_V"):
         gain = float(amp.get("gain", DEFAULT_AMPLIFIER_GAIN))
         if "gain" not in amp:
             log.warning("rig configuration has no amplifier.gain; assuming %g", gain)
         return gain
-    raise DataFormatError(f"unknown FRF reference {reference!r}; expected drive_monitor_V or drive_command_V")
-
-
-def _monitor_converted(attrs: Mapping[str, Any]) -> bool:
-    """Whether a point's FRF is per amplifier-input volt though computed from the monitor record."""
-    text = attrs.get("quality_json")
-    try:
-        quality = json.loads(text) if isinstance(text, str) and text else {}
-    except json.JSONDecodeError:
-        raise DataFormatError(f"{attrs.get('file', 'point')}: quality_json is not valid JSON") from None
-    return isinstance(quality, dict) and quality.get("drive_input_V_per_monitor_V") is not None
+    raise DataFormatError(f"unknown FRF reference {reference!r}; expected one of {', '.join(FRF_REFERENCES)}")
 
 
 def _n_averages(details: Mapping[str, Any]) -> int | None:
@@ -157,11 +142,7 @@ def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
         raise DataFormatError(f"{directory}: block {block} mixes FRF references {sorted(references)}; "
                               "reprocess the points against one drive record")
     reference = references.pop()
-    converted = {_monitor_converted(attrs) for attrs, _ in pairs}
-    if len(converted) != 1:
-        raise DataFormatError(f"{directory}: block {block} mixes FRFs per monitor volt and per amplifier-input "
-                              "volt; reprocess the points alike")
-    scale = input_scale_for(reference, archive.metadata.rig_config, monitor_converted=converted.pop())
+    scale = input_scale_for(reference, archive.metadata.rig_config)
     mat = archive.frf_matrix(block, estimator=estimator)
     readings = tuple(float(v) for a, _ in pairs for v in (a.get("tension_before_N"), a.get("tension_after_N"))
                      if v is not None and np.isfinite(v))

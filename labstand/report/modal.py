@@ -177,7 +177,8 @@ def drive_scale(reference: str, rig_config: Mapping[str, Any]) -> DriveScale:
     """Match the model's drive to the measured FRF's reference record.
 
     ``drive_monitor_V`` is the amplifier monitor (``monitor_ratio`` V per PZT volt, from the rig file's
-    ``[amplifier]`` table); ``drive_command_V`` is the amplifier input (``gain`` V/V to the PZT).
+    ``[amplifier]`` table); ``drive_command_V`` and ``amplifier_input_V`` (the monitor converted to
+    amplifier-input volts, what ``labstand run`` writes) are per amplifier-input volt (``gain`` V/V).
     """
     amplifier = rig_config.get("amplifier") if isinstance(rig_config.get("amplifier"), Mapping) else None
     gain = _find_key(amplifier, "gain") if amplifier else _find_key(rig_config, "gain")
@@ -191,8 +192,10 @@ def drive_scale(reference: str, rig_config: Mapping[str, Any]) -> DriveScale:
         return DriveScale("pzt", gain, 1.0,
                           "measured FRF is velocity per amplifier-monitor volt but the rig configuration gives no "
                           "monitor_ratio: model shown per PZT volt, so the levels may differ by that ratio")
+    how = "measured through the amplifier monitor" if reference == "amplifier_input_V" else "commanded"
     return DriveScale("amplifier", gain, 1.0,
-                      f"measured FRF is velocity per amplifier-input volt; model includes the amplifier gain {gain:g} V/V")
+                      f"measured FRF is velocity per amplifier-input volt ({how}); model includes the amplifier "
+                      f"gain {gain:g} V/V")
 
 
 def design_for(tension_N: float, session_config: Mapping[str, Any]) -> StripDesign:

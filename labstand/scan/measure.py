@@ -226,7 +226,7 @@ def measure_attempt(rig: Any, plan: ScanPlan, tension_nominal_N: float, command_
     est = estimate_frf(bursts.drive_monitor_V * scale, bursts.velocity_m_s, plan.acquisition.fs_Hz,
                        window=plan.acquisition.window, drive_unit="V", response_units=("m/s",))
     frf = FrfData(f_Hz=est.f_Hz, H1=est.H1[0], H2=est.H2[0], coherence=est.coherence[0],
-                  reference="drive_monitor_V")
+                  reference="amplifier_input_V")
     passed, reason, min_coh, metrics = gate(plan, tension_nominal_N, bursts, frf, tension_before, tension_after)
     metrics.update({"drive_input_V_per_monitor_V": scale, "ranging_bursts": ranging_bursts,
                     "window": plan.acquisition.window})
