@@ -304,12 +304,15 @@ class SimWorld:
         return len(segments)
 
     def set_tension_N(self, tension_N: float) -> None:
-        """The tensioner (labstand.scan.TensionActuator): the lead screw is turned until the strip
-        carries ``tension_N``; the Kapton's creep restarts from this moment. A scripted tension jump
-        that already fired stays in force."""
-        tension = float(tension_N)
+        """The tensioner (labstand.scan.TensionActuator): the lead screw is turned until the load cell
+        reads ``tension_N``, as an operator would. The strip then truly carries ``tension_N`` minus the
+        load cell's ``offset_N`` (its calibration error), which is what a model fit must find. The
+        Kapton's creep restarts from this moment; a scripted tension jump that already fired stays."""
+        target = float(tension_N)
+        tension = target - self.load_cell.offset_N
         if not (np.isfinite(tension) and tension > 0):
-            raise ValueError(f"tension must be a positive number of newtons, got {tension_N!r}")
+            raise ValueError(f"tension must be a positive number of newtons, got {tension_N!r} "
+                             f"(true tension {tension!r} N with the load cell offset)")
         self._tension_set_N = tension
         self._creep_origin_s = self.clock.now_s()
         log.info("sim tensioner: strip set to %.4g N", tension)

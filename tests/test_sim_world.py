@@ -133,3 +133,10 @@ def test_tensioner_sets_the_true_tension_and_restarts_creep():
     assert world.model_tension_N is None or world.model().design.tension_N == pytest.approx(world.tension_N(), abs=0.01)
     with pytest.raises(ValueError, match="positive"):
         world.set_tension_N(-1.0)
+
+
+def test_tensioner_sets_by_the_load_cell_so_its_offset_is_a_true_tension_error():
+    world = SimWorld(TRUE, load_cell=LoadCellConfig(offset_N=0.2, noise_N=0.0))
+    world.set_tension_N(9.6)
+    assert world.tension_N() == pytest.approx(9.4)
+    assert SimLoadCell(world).read_tension_N() == pytest.approx(9.6, abs=1e-3)
