@@ -69,7 +69,7 @@ def _print_table(study: LqrStudy) -> None:
     print(f"\nLQG from the vibrometer at x = {c.sensor_x_m:g} m: estimate error < 1 % of the modal energy "
           f"after {_fmt_s(conv, lqg['record_s'])}, final ratio {lqg['final_error_to_modal_energy']:.2e}, "
           f"peak {lqg['peak_voltage_V']:.4g} V")
-    print(f"\nsensor ranking of the 20 scan points x_i = (i + 1/2) L/20 by the observability Gramian of modes "
+    print(f"\nsensor ranking of the 20 scan points x_i = L (i + 1)/21 by the observability Gramian of modes "
           f"1-{study.ranking.n_modes} (score: worst-case output energy per joule)")
     print(f"{'rank':>4} {'point':>5} {'x [mm]':>7} {'score [m^2/(s J)]':>18}")
     for row in d["sensor_ranking"]:

@@ -57,9 +57,12 @@ def test_sensor_must_be_inside_and_noise_positive(setup):
         design_kalman(m, design, 0.1, measurement_noise=0.0)
 
 
-def test_scan_points_are_cell_centres():
+def test_scan_points_are_the_scan_plans():
+    from labstand.scan import ScanPlan
+
     x = scan_points_m(0.218)
-    assert x.size == 20 and x[0] == pytest.approx(0.218 / 40) and np.allclose(np.diff(x), 0.218 / 20)
+    assert x.size == 20 and x[0] == pytest.approx(0.218 / 21) and np.allclose(np.diff(x), 0.218 / 21)
+    np.testing.assert_allclose(x, ScanPlan().x_m)
 
 
 def test_ranking_puts_points_near_nodes_last(setup):

@@ -183,8 +183,10 @@ def simulate_lqg(model: StripModel, design: LqrDesign, kalman: KalmanDesign, *,
 
 
 def scan_points_m(length_m: float, n_points: int = N_SCAN_POINTS) -> np.ndarray:
-    """Equally spaced scan points at the centres of n equal cells: x_i = (i + 1/2) L / n [m]."""
-    return (np.arange(n_points) + 0.5) * length_m / n_points
+    """The scan plan's default points (labstand.scan.plan.equally_spaced_points): x_i = L (i + 1)/(n + 1) [m]."""
+    from labstand.scan.plan import equally_spaced_points
+
+    return np.asarray(equally_spaced_points(n_points, length_m))
 
 
 @dataclass(frozen=True)
