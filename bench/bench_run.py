@@ -4,7 +4,8 @@ Run: ``.venv/bin/python bench/bench_run.py [--session sessions/dry_run.toml] [--
 
 Prints, from one run on this machine:
 
-- wall time of the whole ``labstand run`` subprocess (start-up, rig, 20 points x 10 bursts, archive);
+- wall time of the whole ``labstand run`` subprocess (start-up, rig, 20 points x 10 bursts, archive),
+  and of the report built afterwards (what ``labstand run`` does without ``--no-report``);
 - the time the same scan takes on the real rig: every burst actually fired (ranging bursts and re-measures
   included) times the record length, plus settle, stage moves and the tension settle; and the ratio;
 - H1 (with H2 and coherence) by ``labstand.signals.estimate_frf`` vs ``pyFRF`` on every archived point's
@@ -63,11 +64,18 @@ def main() -> int:
         out = Path(tmp) / "archive"
         t0 = time.perf_counter()
         proc = subprocess.run([sys.executable, "-m", "labstand.cli", "run", args.session, "--out", str(out),
-                               "--quiet", "--json"], cwd=ROOT, capture_output=True, text=True)
+                               "--quiet", "--json", "--no-report"], cwd=ROOT, capture_output=True, text=True)
         wall = time.perf_counter() - t0
         if proc.returncode != 0:
             print(proc.stderr, file=sys.stderr)
             return proc.returncode
+        t0 = time.perf_counter()
+        report = subprocess.run([sys.executable, "-m", "labstand.cli", "report", str(out)], cwd=ROOT,
+                                capture_output=True, text=True)
+        report_s = time.perf_counter() - t0
+        if report.returncode != 0:
+            print(report.stderr, file=sys.stderr)
+            return report.returncode
         archive = SessionArchive.open(out)
         rig_s, bursts = rig_time_s(archive, session.plan)
         nominal_s = session.plan.estimated_duration_s(MOVE_S)
@@ -75,7 +83,9 @@ def main() -> int:
         for block in archive.blocks():
             for s in archive.point_summaries(block):
                 counts[s["status"]] = counts.get(s["status"], 0) + 1
-        print(f"labstand run {Path(args.session).name}: {wall:.2f} s wall (subprocess, start-up included)")
+        print(f"labstand run {Path(args.session).name} --no-report: {wall:.2f} s wall (subprocess, start-up "
+              f"included); the report afterwards (labstand report, fit + LQR figures): {report_s:.2f} s; "
+              f"together {wall + report_s:.2f} s (target < 10 s)")
         print(f"  points {counts}, bursts fired {bursts} (plan minimum {session.plan.burst_count()})")
         print(f"  real rig: {rig_s:.0f} s for the same bursts ({nominal_s:.0f} s if every point passed first "
               f"time); simulated/real = {wall / rig_s:.4f} ({rig_s / wall:.0f}x faster than the rig)")
