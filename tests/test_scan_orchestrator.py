@@ -261,11 +261,11 @@ def test_default_plan_is_the_papers_scan():
     assert plan.n_points == 20
     assert plan.x_m == pytest.approx([0.218 * (i + 1) / 21 for i in range(20)])
     assert plan.acquisition.n_samples == 8192 and plan.acquisition.df_Hz == 0.25
-    assert plan.acquisition.averages == 10 and plan.quality.band_Hz == (5.0, 320.0)
+    assert plan.acquisition.averages == 10 and plan.quality.band_Hz == (50.0, 320.0)
     u = plan.drive_waveform()
     assert u[0] == 0.0 and u[-1] == 0.0 and np.max(np.abs(u)) <= 0.5
     text = plan.describe()
-    assert "20 points" in text and "10.4, 20.8" in text and "0.25 Hz lines" in text and "5-320 Hz" in text
+    assert "20 points" in text and "10.4, 20.8" in text and "0.25 Hz lines" in text and "50-320 Hz" in text
     assert json.loads(json.dumps(plan.as_dict()))["acquisition"]["fs_Hz"] == 2048.0
 
 
@@ -369,7 +369,7 @@ def test_low_coherence_is_remeasured_then_ok(tmp_path):
     statuses = [(p.status, p.retries) for p in result.points]
     assert statuses == [("ok", 0), ("retried", 1), ("ok", 0)]
     rec = SessionArchive.open(result.archive).point("T10p50N", 1)
-    assert not rec.attempts[0].passed and "min coherence" in rec.attempts[0].reason
+    assert not rec.attempts[0].passed and "coherence below 0.7" in rec.attempts[0].reason
     assert rec.attempts[1].passed and rec.selected_attempt == 1 and "first rejection" in rec.reason
 
 
@@ -380,7 +380,7 @@ def test_point_fails_with_the_reason_after_k_retries(tmp_path):
     result = run(tmp_path, bench)
     first = result.points[0]
     assert first.status == "failed" and first.retries == 2
-    assert "3 attempt(s) rejected" in first.reason and "min coherence" in first.reason
+    assert "3 attempt(s) rejected" in first.reason and "coherence below 0.7" in first.reason
     assert [p.status for p in result.points[1:]] == ["ok", "ok"]
     rec = SessionArchive.open(result.archive).point("T10p50N", 0)
     assert len(rec.attempts) == 3 and not any(a.passed for a in rec.attempts) and rec.frf is not None

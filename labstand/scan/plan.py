@@ -133,9 +133,10 @@ class QualityGate:
     Parameters
     ----------
     band_Hz : (float, float)
-        Band over which the minimum coherence is taken, Hz (default 5-320 Hz, inside the chirp).
+        Band over which coherence is judged, Hz. Default 50-320 Hz: modes 1-3 at every tension of the
+        paper (mode 1 is 62 Hz at 6.9 N); below mode 1 the strip barely moves for 0.5 V of drive.
     min_coherence : float
-        Lowest acceptable ordinary coherence over the band.
+        Lowest acceptable ordinary coherence (default 0.7; 10 averages of a clean line give > 0.99).
     tension_tolerance_N : float
         Accepted |reading - nominal| before and after the bursts, N.
     max_tension_drift_N : float
@@ -145,18 +146,19 @@ class QualityGate:
     max_retries : int
         Re-measurements K after a rejected attempt (so at most K + 1 attempts per point).
     coherence_quantile : float
-        Which coherence over the band is held to ``min_coherence``: 0 (default) the minimum (every line must
-        pass); q > 0 the q-quantile, i.e. a fraction 1 - q of the lines must reach it (tolerates the few
-        lines at antiresonances and nodes where no estimator has signal).
+        Which coherence over the band is held to ``min_coherence``: 0 the minimum (every line must pass);
+        q > 0 the q-quantile, i.e. a fraction 1 - q of the lines must reach it. Default 0.2: the lines at
+        antiresonances and near nodes, where no estimator has signal, must not fail a good point, while a
+        laser dropout or a noisy burst (which lowers coherence everywhere) still does.
     """
 
-    band_Hz: tuple[float, float] = (5.0, 320.0)
-    min_coherence: float = 0.9
+    band_Hz: tuple[float, float] = (50.0, 320.0)
+    min_coherence: float = 0.7
     tension_tolerance_N: float = 0.3
     max_tension_drift_N: float = 0.2
     check_monitor: bool = True
     max_retries: int = 2
-    coherence_quantile: float = 0.0
+    coherence_quantile: float = 0.2
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.coherence_quantile < 1.0):
