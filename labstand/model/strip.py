@@ -169,10 +169,16 @@ class StripModel:
         return ModalResult(frequencies_Hz=wn / (2 * np.pi), damping_ratios=-refined.real / wn,
                            undamped_frequencies_Hz=omega / (2 * np.pi), eigenvalues=refined)
 
-    def _reduced_complex_modes(self, n_red: int) -> tuple[np.ndarray, np.ndarray]:
+    def _modal_state_matrix(self, n_red: int) -> tuple[np.ndarray, np.ndarray]:
+        """Mass-normalised modes Phi and A = [[0, I], [-Omega^2, -Phi' C Phi]] of the reduced model
+        (the full damping projected, so its non-proportional coupling is kept)."""
         omega, Phi = self.undamped_modes(n_red)
         Cm = Phi.T @ (self.matrices.damping @ Phi)
         A = np.block([[np.zeros((n_red, n_red)), np.eye(n_red)], [-np.diag(omega ** 2), -Cm]])
+        return Phi, A
+
+    def _reduced_complex_modes(self, n_red: int) -> tuple[np.ndarray, np.ndarray]:
+        Phi, A = self._modal_state_matrix(n_red)
         lam, V = sl.eig(A)
         keep = lam.imag > 0
         lam, V = lam[keep], V[:, keep]
@@ -250,15 +256,18 @@ class StripModel:
             raise ValueError(f"method must be 'direct' or 'modal', got {method!r}")
         return scale * disp * s[None, :] ** power
 
-    def _banded(self, matrix: sp.spmatrix, u: int) -> np.ndarray:
+    @staticmethod
+    def _banded(matrix: sp.spmatrix, u: int) -> np.ndarray:
         coo = matrix.tocoo()
-        n = matrix.shape[0]
-        ab = np.zeros((2 * u + 1, n), dtype=matrix.dtype)
+        ab = np.zeros((2 * u + 1, matrix.shape[0]), dtype=matrix.dtype)
         ab[u + coo.row - coo.col, coo.col] = coo.data
         return ab
 
     def _direct_displacement(self, Phi_x: np.ndarray, s: np.ndarray) -> np.ndarray:
-        u = 5  # double knots widen the band from 3 to at most 5
+        # cubic splines overlap only with their three neighbours (a double knot shortens supports,
+        # it never lengthens them), but take the band from the matrices rather than assume it
+        u = max(int(np.abs(np.subtract(*m.tocoo().coords)).max()) for m in
+                (self.matrices.stiffness, self.matrices.mass, self.matrices.damping))
         Kb = self._banded(self.matrices.stiffness, u)
         Mb = self._banded(self.matrices.mass, u)
         Cb = self._banded(self.matrices.damping, u)
@@ -284,10 +293,8 @@ class StripModel:
         n_red = min(int(n_modes or DEFAULT_REDUCED_MODES), self.n_dof - 2)
         cache = self.__dict__.setdefault("_cm_cache", {})
         if n_red not in cache:
-            omega, Phi = self.undamped_modes(n_red)
-            Cm = Phi.T @ (self.matrices.damping @ Phi)
+            Phi, A = self._modal_state_matrix(n_red)
             Bm = Phi.T @ self.matrices.actuator
-            A = np.block([[np.zeros((n_red, n_red)), np.eye(n_red)], [-np.diag(omega ** 2), -Cm]])
             lam, V = sl.eig(A)
             gin_all = sl.solve(V, np.concatenate([np.zeros(n_red), Bm]).astype(complex))
             real = np.abs(lam.imag) <= 1e-12 * np.abs(lam)
@@ -324,9 +331,7 @@ class StripModel:
             disp_out, modes, n_q = Phi_x, None, n
         elif kind == "modal":
             n_red = min(int(n_modes or DEFAULT_REDUCED_MODES), self.n_dof - 2)
-            omega, Phi = self.undamped_modes(n_red)
-            Cm = Phi.T @ (m.damping @ Phi)
-            A = np.block([[np.zeros((n_red, n_red)), np.eye(n_red)], [-np.diag(omega ** 2), -Cm]])
+            Phi, A = self._modal_state_matrix(n_red)
             B = np.concatenate([np.zeros(n_red), Phi.T @ m.actuator])[:, None]
             disp_out, modes, n_q = Phi_x @ Phi, Phi, n_red
         else:
