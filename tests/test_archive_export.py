@@ -84,23 +84,59 @@ def test_uff_h2_band_and_selection(archive, tmp_path):
         export_uff(archive, tmp_path / "x.uff", blocks=["T99p00N"])
 
 
-def test_uff_refuses_non_finite_values_that_pyuff_would_zero(tmp_path):
+def _archive_with_h1(tmp_path, H1_of) -> SessionArchive:
     plan = make_plan(2)
     attempt = make_attempt(5)
-    H1 = attempt.frf.H1.copy()
-    H1[0] = np.nan  # as an estimator may give at 0 Hz
-    bad = FrfData(attempt.frf.f_Hz, H1, attempt.frf.H2, attempt.frf.coherence)
+    bad = FrfData(attempt.frf.f_Hz, H1_of(attempt.frf.H1.copy()), attempt.frf.H2, attempt.frf.coherence)
     with SessionArchive.create(tmp_path / "s", session_config={}, rig_config={}, seed=None, simulated=True,
                                identities={}, plan=plan) as writer:
         writer.write_point(PointRecord("T10p50N", 10.5, 0, plan.x_m[0], "ok", "",
                                        [dataclasses.replace(attempt, frf=bad)]))
-    archive = SessionArchive.open(tmp_path / "s")
+    return SessionArchive.open(tmp_path / "s")
+
+
+def _nan_at(*lines):
+    def set_nan(H1):
+        H1[list(lines)] = np.nan
+        return H1
+    return set_nan
+
+
+def test_uff_refuses_non_finite_values_that_pyuff_would_zero(tmp_path):
+    archive = _archive_with_h1(tmp_path, _nan_at(0, 7))
+    H1 = archive.point("T10p50N", 0).frf.H1
     with pytest.raises(DataFormatError, match="non-finite"):
         export_uff(archive, tmp_path / "bad.uff")
     assert not (tmp_path / "bad.uff").exists()
-    export_uff(archive, tmp_path / "ok.uff", band_Hz=(0.1, 100.0))
+    export_uff(archive, tmp_path / "ok.uff", band_Hz=(0.1, 1.5))
     frf = _by_type(pyuff.UFF(str(tmp_path / "ok.uff")).read_sets(), 58)[0]
-    np.testing.assert_allclose(frf["data"], H1[1:], rtol=1e-10)
+    np.testing.assert_allclose(frf["data"], H1[1:7], rtol=1e-10)
+
+
+def test_uff_leaves_out_the_undefined_0_Hz_line_of_every_estimate(tmp_path):
+    # estimate_frf gives NaN at 0 Hz for mean-removed records: every `labstand run` archive has it
+    archive = _archive_with_h1(tmp_path, _nan_at(0))
+    frf_data = archive.point("T10p50N", 0).frf
+    export_uff(archive, tmp_path / "a.uff")
+    frf, coh = _by_type(pyuff.UFF(str(tmp_path / "a.uff")).read_sets(), 58)
+    assert frf["abscissa_min"] == pytest.approx(frf_data.f_Hz[1]) and frf["num_pts"] == frf_data.f_Hz.size - 1
+    np.testing.assert_allclose(frf["x"], frf_data.f_Hz[1:], rtol=1e-5)
+    np.testing.assert_allclose(frf["data"], frf_data.H1[1:], rtol=1e-10)
+    np.testing.assert_allclose(coh["data"], frf_data.coherence[1:], rtol=1e-10)
+
+
+def test_cli_exports_an_estimated_archive(tmp_path, capsys):
+    from labstand.signals.frf import estimate_frf
+
+    rng = np.random.default_rng(2)
+    drive = rng.standard_normal((2, 256))
+    velocity = 1e-3 * np.roll(drive, 1, axis=-1) + 1e-6 * rng.standard_normal(drive.shape)
+    est = estimate_frf(drive, velocity, 1024.0)
+    assert np.isnan(est.H1[0, 0])
+    archive = _archive_with_h1(tmp_path, lambda _: est.H1[0, :33])
+    assert main(["export", str(archive.directory), "--uff", str(tmp_path / "e.uff")]) == 0
+    frf = _by_type(pyuff.UFF(str(tmp_path / "e.uff")).read_sets(), 58)[0]
+    np.testing.assert_allclose(frf["data"], est.H1[0, 1:33], rtol=1e-10)
 
 
 @pytest.mark.parametrize("form", ["reim", "magphase"])

@@ -12,6 +12,9 @@ UFF layout written by :func:`export_uff`
   (``abscissa_spacing=1``: pyuff would otherwise store the frequency with every line), ordinate velocity
   (type 11, m/s) over a voltage denominator (type 1 = general with the label 'V', since UFF has no
   voltage type). Optionally one function type 6 (coherence) dataset per point with the same header.
+  Leading lines where the estimator has no value (NaN: the 0 Hz line of a mean-removed record) are
+  left out, so the abscissa starts at the first defined line; a NaN/inf anywhere else is refused,
+  because pyuff would silently write it as 0.
 
 UFF's ``abscissa_min``/``abscissa_inc`` fields are E13.5: the frequency axis survives to ~6 significant
 digits; the ordinates to 12 digits in ASCII or exactly with ``binary=True`` (58b).
@@ -100,6 +103,20 @@ def _band(matrix: FrfMatrix, band_Hz: tuple[float, float] | None) -> FrfMatrix:
     return FrfMatrix(matrix.f_Hz[keep], matrix.x_m, matrix.H[:, keep], matrix.coherence[:, keep])
 
 
+def _leading_defined(block_frfs: tuple[list[dict], FrfMatrix], block: str) -> tuple[list[dict], FrfMatrix]:
+    # The estimator marks lines without information NaN: the 0 Hz line of every mean-removed record,
+    # so every archive `labstand run` writes. Dropping such lines at the *start* of the axis keeps it
+    # evenly spaced; a non-finite value further up is refused later (pyuff would write it as 0).
+    rows, matrix = block_frfs
+    finite = np.all(np.isfinite(matrix.H), axis=0) & np.all(np.isfinite(matrix.coherence), axis=0)
+    first = int(np.argmax(finite)) if finite.any() else finite.size
+    if first == 0 or first >= finite.size - 1:
+        return rows, matrix
+    log.info("block %s: leaving out %d leading line(s) without an FRF value (%g .. %g Hz)", block, first,
+             matrix.f_Hz[0], matrix.f_Hz[first - 1])
+    return rows, FrfMatrix(matrix.f_Hz[first:], matrix.x_m, matrix.H[:, first:], matrix.coherence[:, first:])
+
+
 def uff_datasets(archive: SessionArchive, *, estimator: str = "H1", blocks: Sequence[str] | None = None,
                  include_failed: bool = False, band_Hz: tuple[float, float] | None = None,
                  include_coherence: bool = True, binary: bool = False, reference_node: int = 1000) -> list[dict]:
@@ -120,7 +137,7 @@ def uff_datasets(archive: SessionArchive, *, estimator: str = "H1", blocks: Sequ
     for load_case, block in enumerate(archive.blocks(), start=1):
         if block not in chosen:
             continue
-        rows, matrix = _block_frfs(archive, block, estimator, include_failed, band_Hz)
+        rows, matrix = _leading_defined(_block_frfs(archive, block, estimator, include_failed, band_Hz), block)
         f_Hz = matrix.f_Hz
         steps = np.diff(f_Hz)
         if not np.allclose(steps, steps[0], rtol=1e-9, atol=0.0) or steps[0] <= 0:
@@ -133,7 +150,8 @@ def uff_datasets(archive: SessionArchive, *, estimator: str = "H1", blocks: Sequ
                 if not np.all(np.isfinite(data)):
                     # pyuff silently writes NaN as 0: refuse rather than export a fake zero.
                     raise DataFormatError(f"{archive.directory}: block {block} point {attrs['point_index']} {kind} has "
-                                          f"non-finite values (e.g. at 0 Hz); pass band_Hz to export a finite band")
+                                          f"non-finite values above {matrix.f_Hz[0]:g} Hz; pass band_Hz (--band) "
+                                          f"to export a finite band")
                 frf = kind == "FRF"
                 dset = pyuff.prepare_58(
                     binary=int(binary),
