@@ -119,8 +119,34 @@ class NiDaqDevice:
                                                  max_val=self.ao_range_V)
             task.write(0.0, auto_start=True)
             task.stop()
+        except self._errors() as exc:
+            raise InstrumentError(f"could not write 0 V to {self.ao_channel}: {exc}; the AO may still hold a "
+                                  "drive level, switch the amplifier's HV off", instrument=self.name) from exc
         finally:
             task.close()
+
+    def _end_burst(self, tasks: tuple[Any, ...], *, in_flight: bool) -> None:
+        """Close the burst tasks and write 0 V, each attempted whatever the others do.
+
+        With an exception already in flight (a DAQ fault, Ctrl-C) a failure here is logged and not raised,
+        so the original cause reaches the caller; otherwise the first failure is raised.
+        """
+        first: BaseException | None = None
+        for task in tasks:
+            if task is None:
+                continue
+            try:
+                task.close()
+            except self._errors() as exc:  # the AO task must be released before 0 V can be written
+                log.error("%s: closing task failed: %s", self.name, exc)
+                first = first or InstrumentError(f"closing a DAQmx task failed: {exc}", instrument=self.name)
+        try:
+            self.write_zero()
+        except InstrumentError as exc:
+            log.error("%s: %s", self.name, exc)
+            first = first or exc
+        if first is not None and not in_flight:
+            raise first
 
     def acquire(self, n_samples: int, fs_Hz: float, fire: Callable[[], None] | None,
                 timeout_s: float) -> BurstRecord:
@@ -163,13 +189,12 @@ class NiDaqDevice:
             ai.wait_until_done(timeout=timeout_s)
             if ao is not None:
                 ao.wait_until_done(timeout=timeout_s)
-        except self._errors() as exc:
-            raise InstrumentError(f"DAQmx error during the burst: {exc}", instrument=self.name) from exc
-        finally:
-            for task in (ao, ai):
-                if task is not None:
-                    task.close()
-            self.write_zero()
+        except BaseException as exc:
+            self._end_burst((ao, ai), in_flight=True)
+            if isinstance(exc, self._errors()):
+                raise InstrumentError(f"DAQmx error during the burst: {exc}", instrument=self.name) from exc
+            raise
+        self._end_burst((ao, ai), in_flight=False)
         raw = raw.reshape(len(specs), -1)
         channels = tuple(
             Channel(name=name, unit="V", range=(-rng, rng), samples=raw[i],

@@ -79,6 +79,38 @@ def test_zero_written_on_keyboard_interrupt_in_fire():
     assert ni.ao_level["Dev1/ao0"] == 0.0 and all(t.closed for t in ni.tasks)
 
 
+def test_zero_written_even_if_closing_the_ao_task_fails():
+    ni, dev, daq, src = make()
+    src.load(DRIVE, FS)
+    src.arm()
+    ni.fail_on_close["labstand_ao"] = nidaqmx.errors.DaqError("task close failed", -200088)
+    with pytest.raises(InstrumentError, match="closing a DAQmx task failed"):
+        daq.acquire(N, FS)
+    assert ni.methods("labstand_ai")[-1] == "close"
+    assert ni.methods("labstand_ao_zero") == ["create", "add_ao_voltage_chan", "write", "stop", "close"]
+    assert ni.ao_level["Dev1/ao0"] == 0.0
+
+
+def test_failed_zero_does_not_mask_keyboard_interrupt():
+    ni, dev, daq, src = make()
+    src.load(DRIVE, FS)
+    src.arm()
+    ni.fail_on_read = KeyboardInterrupt()
+    ni.fail_on_create["labstand_ao_zero"] = nidaqmx.errors.DaqError("device removed", -50405)
+    with pytest.raises(KeyboardInterrupt):
+        daq.acquire(N, FS)
+    assert ("labstand_ao_zero", "create failed") in ni.calls and all(t.closed for t in ni.tasks)
+
+
+def test_failed_zero_after_a_good_burst_is_a_typed_error():
+    ni, dev, daq, src = make()
+    src.load(DRIVE, FS)
+    src.arm()
+    ni.fail_on_create["labstand_ao_zero"] = nidaqmx.errors.DaqError("device removed", -50405)
+    with pytest.raises(InstrumentError, match="switch the amplifier's HV off|cannot create a DAQmx task"):
+        daq.acquire(N, FS)
+
+
 def test_external_source_uses_start_trigger_and_no_ao():
     ni, dev, daq, _ = make(ao_channel=None, start_trigger="/Dev1/PFI0")
     rec = daq.acquire(N, FS)

@@ -108,6 +108,8 @@ class FakeTask:
     def close(self) -> None:
         self.log("close")
         self.closed = True
+        if self.name in self.ni.fail_on_close:
+            raise self.ni.fail_on_close[self.name]
 
 
 class FakeNi:
@@ -119,9 +121,15 @@ class FakeNi:
         self.ao_level: dict[str, float] = {}
         self.played: np.ndarray | None = None
         self.fail_on_read: BaseException | None = None
+        #: task name -> error raised by that task's close() (after it is released) or by creating it
+        self.fail_on_close: dict[str, BaseException] = {}
+        self.fail_on_create: dict[str, BaseException] = {}
         self.monitor_gain, self.velocity_gain = monitor_gain, velocity_gain
 
     def task_factory(self, name: str) -> FakeTask:
+        if name in self.fail_on_create:
+            self.calls.append((name, "create failed"))
+            raise self.fail_on_create[name]
         task = FakeTask(self, name)
         self.tasks.append(task)
         self.calls.append((name, "create"))
