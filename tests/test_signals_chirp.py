@@ -68,6 +68,27 @@ def test_zero_crossings_match_phase_law():
     assert abs(crossings - expected) <= 2
 
 
+@pytest.mark.parametrize("sweep", ["linear", "log"])
+def test_waveform_sweeps_at_the_stated_instantaneous_frequency(sweep):
+    # half-periods between successive zero crossings of the sampled waveform give its local
+    # frequency; it must follow instantaneous_frequency_Hz (and so the phase law) from f0 to f1
+    fs, n = 16384.0, 32768
+    spec = ChirpSpec(f_start_Hz=5.0, f_stop_Hz=500.0, sweep=sweep, taper_s=0.0, burst_fraction=1.0)
+    u = burst_chirp(spec, fs, n)[1:-1]
+    i = np.flatnonzero(np.signbit(u[:-1]) != np.signbit(u[1:]))
+    t_cross = (i + u[i] / (u[i] - u[i + 1]) + 1) / fs          # linear interpolation, +1 for the slice
+    f_local = 0.5 / np.diff(t_cross)
+    t_mid = 0.5 * (t_cross[1:] + t_cross[:-1])
+    f_stated = np.interp(t_mid, np.arange(n) / fs, instantaneous_frequency_Hz(spec, fs, n))
+    assert np.max(np.abs(f_local / f_stated - 1)) < 0.01
+    # ... over the whole sweep: from its first half-periods to its last
+    duration_s = (n - 1) / fs
+    assert t_mid[0] < 0.1 * duration_s and t_mid[-1] > 0.999 * duration_s and f_local[-1] > 495.0
+    # the two laws differ: the log sweep is at the geometric mean (50 Hz) half way, linear at 252.5 Hz
+    half = f_local[np.argmin(np.abs(t_mid - (n - 1) / fs / 2))]
+    assert half == pytest.approx(50.0 if sweep == "log" else 252.5, rel=0.01)
+
+
 @pytest.mark.parametrize("kwargs,key", [
     ({"f_stop_Hz": 0.05}, "f_stop_Hz"),
     ({"amplitude_V": 0.0}, "amplitude_V"),
@@ -106,3 +127,8 @@ def test_peak_slew_rate_of_a_sine_and_the_bound():
     measured = peak_slew_rate_V_per_s(chirp, 20_000.0)
     assert measured <= spec.max_slew_rate_bound_V_per_s()
     assert measured > 0.8 * spec.amplitude_V * 2 * np.pi * spec.f_stop_Hz
+    # untapered, the forced 0 V end sample is a step no rate-independent bound covers
+    untapered = ChirpSpec(taper_s=0.0, f_start_Hz=10.0, f_stop_Hz=12.5, burst_fraction=0.5)  # 11.25 cycles: ends at a crest
+    step = peak_slew_rate_V_per_s(burst_chirp(untapered, 20_000.0, 40_001), 20_000.0)
+    assert step > 10 * untapered.amplitude_V * 2 * np.pi * untapered.f_stop_Hz
+    assert untapered.max_slew_rate_bound_V_per_s() == np.inf

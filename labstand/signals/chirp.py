@@ -114,9 +114,13 @@ class ChirpSpec:
 
         For u = A w(t) sin(phi(t)) with a raised-cosine ramp w, |du/dt| <= A (max|w'| + 2 pi f_max)
         with max|w'| = pi / (2 taper_s). Safety checks can use this before any waveform exists.
+        Without tapers (``taper_s == 0``) there is no such bound: the last sweep sample is forced
+        to 0 V from wherever the sine is, a step of up to the amplitude in one sample, so the
+        result is ``inf``.
         """
-        ramp = math.pi / (2.0 * self.taper_s) if self.taper_s > 0.0 else 0.0
-        return self.amplitude_V * (ramp + 2.0 * math.pi * self.f_stop_Hz)
+        if self.taper_s == 0.0:
+            return math.inf
+        return self.amplitude_V * (math.pi / (2.0 * self.taper_s) + 2.0 * math.pi * self.f_stop_Hz)
 
 
 def _sweep_phase(spec: ChirpSpec, t_s: np.ndarray, duration_s: float) -> np.ndarray:
