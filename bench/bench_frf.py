@@ -38,10 +38,6 @@ def synthetic(n_rec: int = 10, n_ch: int = 2, n: int = 16384, seed: int = 0) -> 
     return f, x + 0.05 * rng.standard_normal(x.shape)
 
 
-def ours_h1(f, x, fs):
-    return estimate_frf(f, x, fs).H1
-
-
 def pyfrf_h1(f, x, fs):
     import pyFRF
     return pyFRF.FRF(int(round(fs)), exc=f, resp=x, exc_type="f", resp_type="d",
@@ -75,9 +71,14 @@ def check_same(f, x, fs) -> float:
     return float(worst)
 
 
-def run(name: str, f: np.ndarray, x: np.ndarray, fs: float, repeat: int) -> None:
+#: README and issue 5: H1 agrees with pyFRF (and scipy.signal) to this relative difference.
+AGREEMENT_REL = 1e-10
+
+
+def run(name: str, f: np.ndarray, x: np.ndarray, fs: float, repeat: int) -> bool:
     shape = f"{x.shape[0]} records x {x.shape[1]} ch x {x.shape[2]} samples"
-    print(f"\n{name}: {shape}  (max rel. H1 difference to pyFRF/scipy: {check_same(f, x, fs):.1e})")
+    worst = check_same(f, x, fs)
+    print(f"\n{name}: {shape}  (max rel. H1 difference to pyFRF/scipy: {worst:.1e})")
     t_ours = best_of(lambda: estimate_frf(f, x, fs), repeat)
     t_py_h1 = best_of(lambda: pyfrf_h1(f, x, fs), repeat)
     t_py_all = best_of(lambda: pyfrf_all(f, x, fs), repeat)
@@ -86,6 +87,9 @@ def run(name: str, f: np.ndarray, x: np.ndarray, fs: float, repeat: int) -> None
     print(f"  pyFRF H1 only                     : {t_py_h1 * 1e3:8.2f} ms   ours/pyFRF(H1)     = {t_ours / t_py_h1:.2f}")
     print(f"  pyFRF H1+H2+coherence             : {t_py_all * 1e3:8.2f} ms   ours/pyFRF(all)    = {t_ours / t_py_all:.2f}")
     print(f"  scipy.signal welch+csd            : {t_sp * 1e3:8.2f} ms   ours/scipy.signal  = {t_ours / t_sp:.2f}")
+    if not worst < AGREEMENT_REL:
+        print(f"  FAIL: H1 differs from pyFRF/scipy by {worst:.1e} > {AGREEMENT_REL:g}")
+    return worst < AGREEMENT_REL
 
 
 def main() -> int:
@@ -93,13 +97,13 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=7, help="runs per figure (best is kept)")
     args = parser.parse_args()
     f, x = synthetic()
-    run("synthetic bursts", f, x, 16384.0, args.repeat)
+    agree = run("synthetic bursts", f, x, 16384.0, args.repeat)
     if IMPACT.is_dir():
         data = read_npy_records(IMPACT)
-        run("impact hammer (real)", data.drive, data.responses, data.fs_Hz, args.repeat)
+        agree &= run("impact hammer (real)", data.drive, data.responses, data.fs_Hz, args.repeat)
     else:
         print(f"\nimpact hammer data not found at {IMPACT}: skipped")
-    return 0
+    return 0 if agree else 1
 
 
 if __name__ == "__main__":

@@ -70,6 +70,25 @@ def test_exponential_window_agrees_with_pyfrf_on_both_channels():
     assert _rel(est.coherence[:, 1:], coh[:, 1:]) < 1e-10
 
 
+def test_force_window_agrees_with_pyfrf():
+    # Same order-of-operations caveat as above: a drive whose kept part and tail both have zero
+    # mean, and a zero-mean response, make "window then detrend" and "detrend then window" equal.
+    f, x = _records(n_rec=3, n_ch=2)
+    spec = WindowSpec.parse("force:0.3")
+    w_drive, w_resp = spec.arrays(f.shape[1])
+    kept = int(0.3 * f.shape[1])
+    assert np.all(w_drive[:kept] == 1.0) and np.all(w_drive[kept:] == 0.0) and np.all(w_resp == 1.0)
+    f0 = f.copy()
+    f0[:, :kept] -= f0[:, :kept].mean(-1, keepdims=True)
+    f0[:, kept:] -= f0[:, kept:].mean(-1, keepdims=True)
+    x0 = x - x.mean(-1, keepdims=True)
+    est = estimate_frf(f0, x0, FS, window=spec)
+    H1, H2, coh = _pyfrf(f0, x0, ("force:0.3", "none"))
+    assert _rel(est.H1[:, 1:], H1[:, 1:]) < 1e-10
+    assert _rel(est.H2[:, 1:], H2[:, 1:]) < 1e-10
+    assert _rel(est.coherence[:, 1:], coh[:, 1:]) < 1e-10
+
+
 def test_segment_mode_agrees_with_scipy_welch_and_csd():
     f, x = _records(n_rec=2, n_ch=2, n=4096)
     est = estimate_frf(f, x, FS, window="hann", nperseg=512, noverlap=256)

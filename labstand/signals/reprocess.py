@@ -146,11 +146,11 @@ def find_frf_peaks(f_Hz: np.ndarray, H: np.ndarray, *, prominence_dB: float = 6.
         band &= f <= f_max_Hz
     if band.sum() < 3:
         return ()
-    # -inf outside the band keeps find_peaks from pairing a peak with a minimum it cannot see
-    level_dB = np.full(f.shape, -np.inf)
+    # lines outside the band (or NaN) sit just below the band's lowest level: finite, so find_peaks
+    # can measure prominences across them, and never a peak themselves
+    level_dB = np.empty(f.shape)
     level_dB[band] = 20.0 * np.log10(mag[band])
-    floor = level_dB[band].min() - 1.0
-    level_dB[~band] = floor
+    level_dB[~band] = level_dB[band].min() - 1.0
     idx, props = scipy.signal.find_peaks(level_dB, prominence=prominence_dB)
     top = level_dB[band].max()
     peaks = []
