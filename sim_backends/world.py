@@ -293,6 +293,9 @@ class SimWorld:
             length = max(1, int(round(vib.dropout_duration_s * fine_fs)))
             starts = self.rng.integers(0, volts.size, size=count)
             segments += [(int(s), length) for s in starts]
+            for start in starts:
+                self.record_fault("vibrometer", "laser_dropout", burst=burst, at_s=float(start / fine_fs),
+                                  duration_s=vib.dropout_duration_s, scripted=False)
         if vib.faults.dropout_at_burst == burst:
             length = max(1, int(round(vib.faults.dropout_burst_s * fine_fs)))
             segments.append((volts.size // 4, length))

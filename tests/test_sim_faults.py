@@ -131,3 +131,31 @@ def test_world_keys_conflict_and_unknown_keys_rejected(tmp_path):
     (tmp_path / "u.toml").write_text(bad)
     with pytest.raises(ConfigError, match=r"daq\.bitz"):
         load_rig(tmp_path / "u.toml", backends={"sim": factory})
+
+
+def test_tension_jump_at_a_time_fires_once_on_the_virtual_clock():
+    from sim_backends.config import WorldConfig
+    from sim_backends.world import SimWorld
+
+    world = SimWorld(WorldConfig(tension_N=10.5, tension_jump_N=-0.3, tension_jump_at_s=5.0, n_elements=16))
+    world.clock.advance(4.9)
+    assert world.tension_N() == pytest.approx(10.5) and world.fault_log == []
+    world.clock.advance(0.2)
+    world.clock.advance(100.0)
+    assert world.tension_N() == pytest.approx(10.2)
+    jumps = [e for e in world.fault_log if e.kind == "tension_jump"]
+    assert len(jumps) == 1 and jumps[0].t_s == pytest.approx(5.1) and jumps[0].detail["trigger"] == "time 5 s"
+    assert world.read_state()["faults"][0]["delta_N"] == -0.3
+
+
+def test_random_speckle_dropouts_are_logged_like_scripted_ones():
+    from sim_backends.config import VibrometerConfig, WorldConfig
+    from sim_backends.world import SimWorld
+
+    world = SimWorld(WorldConfig(n_elements=16, seed=1), vibrometer=VibrometerConfig(dropout_rate_per_s=5.0))
+    world.drive = (burst_chirp(ChirpSpec(), FS_HZ, N), FS_HZ)
+    world.drive_armed = True
+    world.acquire(N, FS_HZ)
+    logged = [e for e in world.fault_log if e.kind == "laser_dropout"]
+    assert len(logged) == world.last_burst["dropouts"] > 0
+    assert all(e.detail["scripted"] is False and 0 <= e.detail["at_s"] < N / FS_HZ for e in logged)
