@@ -72,6 +72,10 @@ def test_run_json_on_the_simulated_rig(tmp_path, capsys):
     assert "point 4/4" in captured.err      # the progress line
     archive = SessionArchive.open(out)
     assert archive.metadata.simulated and archive.metadata.seed == 11 and archive.is_complete()
+    for i, p in enumerate(doc["points"]):     # the keys carry the archived point's values
+        rec = archive.point("T10p50N", i)
+        assert p["retries"] == len(rec.attempts) - 1 and p["min_coherence"] == pytest.approx(rec.min_coherence)
+        assert p["tension_N"] == pytest.approx(0.5 * (rec.tension_before_N + rec.tension_after_N))
     ids = archive.metadata.identities
     assert set(ids) == {"chirp_source", "amplifier", "vibrometer", "load_cell", "scan_stage", "daq"}
 

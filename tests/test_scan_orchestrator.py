@@ -399,6 +399,25 @@ def test_overrange_moves_the_vibrometer_to_a_coarser_range(tmp_path):
     assert abs(rec.frf.H1[i]) == pytest.approx(abs(bench.world.true_frf(rec.frf.f_Hz[i:i + 1])[0]), rel=5e-3)
 
 
+def test_a_weak_signal_moves_the_vibrometer_finer_once(tmp_path):
+    bench = Bench()
+    bench.world.range_m_s_per_V = RANGES[-1]  # the clean signal uses 0.3 % of the input at the coarsest range
+    result = run(tmp_path, bench)
+    assert [p.status for p in result.points] == ["ok"] * 3
+    rec = SessionArchive.open(result.archive).point("T10p50N", 0)
+    # straight to the finest range that keeps the signal under half the input, in one step
+    assert rec.selected.vibrometer_range_m_s_per_V == RANGES[0] and rec.selected.quality["ranging_bursts"] == 2
+
+
+def test_gate_on_the_minimum_names_the_worst_line(tmp_path):
+    bench = Bench()
+    bench.world.noisy_bursts = {3}
+    result = run(tmp_path, bench, small_session(tmp_path, "[quality]\ncoherence_quantile = 0.0\n"))
+    assert result.points[0].status == "retried"
+    reason = SessionArchive.open(result.archive).point("T10p50N", 0).attempts[0].reason
+    assert reason.startswith("min coherence ") and " < 0.7 in 50-320 Hz at " in reason
+
+
 def test_overrange_during_the_bursts_fails_the_gate(tmp_path):
     bench = Bench()
     bench.world.overrange_bursts = {3}

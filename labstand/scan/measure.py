@@ -175,20 +175,18 @@ def gate(plan: ScanPlan, tension_nominal_N: float, bursts: BurstSet, frf: FrfDat
     q = plan.quality
     min_coh = min_coherence_in_band(frf.f_Hz, frf.coherence, q.band_Hz)
     sel = (frf.f_Hz >= q.band_Hz[0]) & (frf.f_Hz <= q.band_Hz[1])
-    gated = min_coh if q.coherence_quantile == 0 or not np.any(sel) else float(
-        np.quantile(frf.coherence[sel], q.coherence_quantile))
+    band_text = f"{q.band_Hz[0]:g}-{q.band_Hz[1]:g} Hz"
     reasons: list[str] = []
-    if q.coherence_quantile and not (gated >= q.min_coherence):
-        reasons.append(f"coherence below {q.min_coherence:g} on more than {q.coherence_quantile:.0%} of "
-                       f"{q.band_Hz[0]:g}-{q.band_Hz[1]:g} Hz ({q.coherence_quantile:g}-quantile {gated:.3f})")
-    elif not q.coherence_quantile and not (min_coh >= q.min_coherence):
-        worst = frf.f_Hz[(frf.f_Hz >= q.band_Hz[0]) & (frf.f_Hz <= q.band_Hz[1])]
-        where = ""
-        if worst.size:
-            sel = (frf.f_Hz >= q.band_Hz[0]) & (frf.f_Hz <= q.band_Hz[1])
-            where = f" at {worst[int(np.argmin(frf.coherence[sel]))]:g} Hz"
-        reasons.append(f"min coherence {min_coh:.3f} < {q.min_coherence:g} in {q.band_Hz[0]:g}-{q.band_Hz[1]:g} Hz"
-                       + where)
+    if q.coherence_quantile:
+        gated = float(np.quantile(frf.coherence[sel], q.coherence_quantile)) if np.any(sel) else math.nan
+        if not gated >= q.min_coherence:
+            reasons.append(f"coherence below {q.min_coherence:g} on more than {q.coherence_quantile:.0%} of "
+                           f"{band_text} ({q.coherence_quantile:g}-quantile {gated:.3f})")
+    else:
+        gated = min_coh
+        if not min_coh >= q.min_coherence:
+            where = f" at {frf.f_Hz[sel][int(np.argmin(frf.coherence[sel]))]:g} Hz" if np.any(sel) else ""
+            reasons.append(f"min coherence {min_coh:.3f} < {q.min_coherence:g} in {band_text}{where}")
     n_over = sum(bursts.overrange)
     if n_over:
         reasons.append(f"vibrometer over-range in {n_over} of {len(bursts.overrange)} bursts")

@@ -287,8 +287,8 @@ class ScanPlan:
     def estimated_duration_s(self, move_s: float = 2.0) -> float:
         """Wall time of the session on a real rig if every point passes first time, s.
 
-        Counts the bursts (record length each), one settle and ``move_s`` for each point, and the tension
-        settle of every block; the ranging burst and retries come on top.
+        Counts the bursts (record length each), one ranging burst, one settle and ``move_s`` for each point,
+        and the tension settle of every block; further ranging bursts and retries come on top.
         """
         acq = self.acquisition
         per_point = acq.averages * acq.record_s + acq.settle_s + move_s + acq.record_s
@@ -335,8 +335,8 @@ class ScanPlan:
 
         ``rig`` is a :class:`labstand.rig.Rig` (or anything with the same role attributes).
         Checks: every point within the stage limits; the drive waveform against the amplifier's
-        voltage budget (input, output/bimorph rating, capacitive current); the chirp below Nyquist;
-        the vibrometer offering at least one range.
+        voltage budget (input, output/bimorph rating, capacitive current); the vibrometer offering at
+        least one range. (The chirp below Nyquist is checked when the plan is built.)
 
         Raises
         ------
@@ -352,12 +352,7 @@ class ScanPlan:
                 "scan points outside the stage limits "
                 f"[{lo * 1e3:.2f}, {hi * 1e3:.2f}] mm: " + ", ".join(f"{x * 1e3:.2f} mm" for x in outside)
                 + "; move the points (points.x_m) or fix the stage limits in the rig file")
-        u = self.drive_waveform()
-        budget = rig.check_drive(u, self.acquisition.fs_Hz)
-        if budget is None:  # an amplifier that only raises: measure the waveform ourselves
-            peak = float(np.max(np.abs(u)))
-            budget = BudgetReport(peak_input_V=peak, peak_output_V=peak * float(rig.amplifier.gain),
-                                  peak_current_A=0.0)
+        budget = rig.check_drive(self.drive_waveform(), self.acquisition.fs_Hz)
         ranges = tuple(float(r) for r in rig.vibrometer.available_ranges())
         if not ranges:
             raise ConfigError("the vibrometer reports no velocity range", key="vibrometer",
