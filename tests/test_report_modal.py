@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from labstand.fit.archive_fit import input_scale_for
 from labstand.model import StripDesign, StripModel
 from labstand.report import mac, quadrature_shapes
 from labstand.report.modal import align_shapes, design_for, drive_scale, pick_resonances
@@ -24,7 +25,7 @@ def test_mac_is_one_for_scaled_copies_and_zero_for_orthogonal_shapes():
     assert M[0, 1] == pytest.approx(0.0, abs=1e-15)
     assert 0.0 <= M[1, 0] <= 1.0
     assert mac(a, np.zeros((3, 1)))[0, 0] == 0.0
-    with pytest.raises(ValueError, match="one row count"):
+    with pytest.raises(ValueError, match="same points"):
         mac(a, np.ones((4, 2)))
 
 
@@ -53,12 +54,29 @@ def test_drive_scale_follows_the_reference_record():
     monitor = drive_scale("drive_monitor_V", rig)
     assert (monitor.drive, monitor.factor) == ("pzt", pytest.approx(50.0))
     command = drive_scale("drive_command_V", rig)
-    assert (command.drive, command.amplifier_gain, command.factor) == ("amplifier", 40.0, 1.0)
+    assert (command.drive, command.factor) == ("pzt", pytest.approx(40.0))
     measured_input = drive_scale("amplifier_input_V", rig)  # what labstand run writes
-    assert (measured_input.drive, measured_input.amplifier_gain, measured_input.factor) == ("amplifier", 40.0, 1.0)
-    assert "monitor" in measured_input.explanation
-    unknown = drive_scale("drive_monitor_V", {})
-    assert unknown.factor == 1.0 and "no monitor_ratio" in unknown.explanation
+    assert (measured_input.drive, measured_input.factor) == ("pzt", pytest.approx(40.0))
+    assert "monitor" in measured_input.explanation and "ASSUMED" not in measured_input.explanation
+
+
+@pytest.mark.parametrize("rig", [{"amplifier": {"gain": 40.0, "monitor_ratio": 0.02}}, {"amplifier": {}}, {},
+                                 {"vibrometer": {"gain": 7.0}}])
+@pytest.mark.parametrize("reference", ["amplifier_input_V", "drive_monitor_V", "drive_command_V"])
+def test_report_scales_the_model_exactly_as_the_fit_does(rig, reference, model):
+    """The nominal (report) and the updated (fit) model of one figure must use one conversion: a
+    missing monitor_ratio once drew the nominal model 40 dB off the updated one, and a 'gain' of
+    another instrument was taken for the amplifier's."""
+    scale = drive_scale(reference, rig)
+    assert scale.factor == pytest.approx(input_scale_for(reference, rig))
+    f = np.array([50.0, 100.0])
+    model_frf = scale.factor * model.frf([0.084], f, drive=scale.drive, amplifier_gain=scale.amplifier_gain)[0]
+    fit_frf = input_scale_for(reference, rig) * model.frf([0.084], f, drive="pzt")[0]
+    np.testing.assert_allclose(model_frf, fit_frf, rtol=1e-12)
+    if "monitor_ratio" not in rig.get("amplifier", {}) and reference == "drive_monitor_V":
+        assert "ASSUMED" in scale.explanation
+    if "gain" not in rig.get("amplifier", {}) and reference != "drive_monitor_V":
+        assert "ASSUMED" in scale.explanation and scale.factor == pytest.approx(50.0)
 
 
 def test_design_takes_numeric_strip_overrides_only():

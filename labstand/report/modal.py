@@ -22,6 +22,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from labstand.fit.archive_fit import DEFAULT_AMPLIFIER_GAIN, input_scale_for
+# one MAC for the fit and the report
+from labstand.fit.mac import mac_matrix as mac  # noqa: F401  (re-exported by labstand.report)
 from labstand.model import StripDesign
 from labstand.signals.reprocess import find_frf_peaks
 
@@ -48,29 +51,6 @@ class PickedModes:
     shapes: np.ndarray
     x_m: np.ndarray
     method: str
-
-
-def mac(phi_a: np.ndarray, phi_b: np.ndarray) -> np.ndarray:
-    """Modal assurance criterion between two sets of shapes.
-
-    Parameters
-    ----------
-    phi_a : ndarray, shape (n_points, n_a)
-    phi_b : ndarray, shape (n_points, n_b)
-
-    Returns
-    -------
-    ndarray, shape (n_a, n_b)
-        ``|phi_a^H phi_b|^2 / ((phi_a^H phi_a)(phi_b^H phi_b))``, each in [0, 1].
-    """
-    a = np.asarray(phi_a)
-    b = np.asarray(phi_b)
-    if a.ndim != 2 or b.ndim != 2 or a.shape[0] != b.shape[0]:
-        raise ValueError(f"mode shapes must be (n_points, n_modes) with one row count, got {a.shape} and {b.shape}")
-    cross = np.abs(a.conj().T @ b) ** 2
-    norms = np.outer(np.sum(np.abs(a) ** 2, axis=0), np.sum(np.abs(b) ** 2, axis=0))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(norms > 0, cross / norms, 0.0)
 
 
 def pick_resonances(f_Hz: np.ndarray, H: np.ndarray, n_modes: int = 3, *, f_min_Hz: float = 5.0,
@@ -138,18 +118,6 @@ def align_shapes(measured: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return out
 
 
-def _find_key(mapping: Any, key: str) -> Any:
-    """First value stored under ``key`` anywhere in a nested mapping (depth first), else None."""
-    if isinstance(mapping, Mapping):
-        if key in mapping:
-            return mapping[key]
-        for value in mapping.values():
-            found = _find_key(value, key)
-            if found is not None:
-                return found
-    return None
-
-
 @dataclass(frozen=True)
 class DriveScale:
     """How to turn the model's FRF into the units of the measured one.
@@ -157,12 +125,13 @@ class DriveScale:
     Attributes
     ----------
     drive : str
-        ``'pzt'`` or ``'amplifier'`` (argument of :meth:`StripModel.frf`).
+        ``'pzt'`` (argument of :meth:`StripModel.frf`): the model is computed per PZT volt.
     amplifier_gain : float
-        Amplifier gain [V/V].
+        Amplifier gain [V/V] (passed along; unused with ``drive='pzt'``).
     factor : float
-        Multiplier applied to the model FRF after :meth:`StripModel.frf` (1 / monitor ratio when the
-        measurement is referenced to the amplifier monitor).
+        PZT volts per volt of the FRF's reference [V/V], multiplied onto the model FRF: the same
+        number :func:`labstand.fit.archive_fit.input_scale_for` gives the fit, so the nominal and
+        the updated model of one figure are scaled alike.
     explanation : str
         One sentence for the report.
     """
@@ -174,28 +143,28 @@ class DriveScale:
 
 
 def drive_scale(reference: str, rig_config: Mapping[str, Any]) -> DriveScale:
-    """Match the model's drive to the measured FRF's reference record.
+    """Match the model's drive to the measured FRF's reference record (labstand.archive.FRF_REFERENCES).
 
     ``drive_monitor_V`` is the amplifier monitor (``monitor_ratio`` V per PZT volt, from the rig file's
     ``[amplifier]`` table); ``drive_command_V`` and ``amplifier_input_V`` (the monitor converted to
     amplifier-input volts, what ``labstand run`` writes) are per amplifier-input volt (``gain`` V/V).
+    A missing ``gain`` or ``monitor_ratio`` takes the fit's default, and the explanation says so.
     """
-    amplifier = rig_config.get("amplifier") if isinstance(rig_config.get("amplifier"), Mapping) else None
-    gain = _find_key(amplifier, "gain") if amplifier else _find_key(rig_config, "gain")
-    gain = float(gain) if isinstance(gain, (int, float)) and gain > 0 else 50.0
+    amplifier = rig_config.get("amplifier") if isinstance(rig_config, Mapping) else None
+    amplifier = amplifier if isinstance(amplifier, Mapping) else {}
+    factor = input_scale_for(reference, rig_config)
+    gain = float(amplifier.get("gain", DEFAULT_AMPLIFIER_GAIN))
     if reference == "drive_monitor_V":
-        ratio = _find_key(amplifier, "monitor_ratio") if amplifier else _find_key(rig_config, "monitor_ratio")
-        if isinstance(ratio, (int, float)) and ratio > 0:
-            return DriveScale("pzt", gain, 1.0 / float(ratio),
-                              f"measured FRF is velocity per amplifier-monitor volt; model = velocity per PZT volt "
-                              f"/ monitor ratio {float(ratio):g} V/V (rig configuration)")
-        return DriveScale("pzt", gain, 1.0,
-                          "measured FRF is velocity per amplifier-monitor volt but the rig configuration gives no "
-                          "monitor_ratio: model shown per PZT volt, so the levels may differ by that ratio")
+        source = "rig configuration" if "monitor_ratio" in amplifier else \
+            "ASSUMED: the rig configuration gives no amplifier.monitor_ratio"
+        return DriveScale("pzt", gain, factor,
+                          f"measured FRF is velocity per amplifier-monitor volt; model = velocity per PZT volt "
+                          f"/ monitor ratio {1.0 / factor:g} V/V ({source})")
     how = "measured through the amplifier monitor" if reference == "amplifier_input_V" else "commanded"
-    return DriveScale("amplifier", gain, 1.0,
+    source = "" if "gain" in amplifier else "; ASSUMED: the rig configuration gives no amplifier.gain"
+    return DriveScale("pzt", gain, factor,
                       f"measured FRF is velocity per amplifier-input volt ({how}); model includes the amplifier "
-                      f"gain {gain:g} V/V")
+                      f"gain {factor:g} V/V{source}")
 
 
 def design_for(tension_N: float, session_config: Mapping[str, Any]) -> StripDesign:
