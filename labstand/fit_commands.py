@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from typing import Any
 
 from labstand.errors import ConfigError
 
@@ -66,6 +67,22 @@ def _prior(text: str | None):
     return TensionPrior(values[0], values[1])
 
 
+def _strict_json(value: Any) -> Any:
+    """``value`` with every non-finite float as None: an exact fit has no std (NaN) and a table
+    without predicted rows no prediction error, and strict JSON (jq, browsers) has no NaN."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict_json(v) for v in value]
+    return value
+
+
+def _print_json(document: dict) -> None:
+    print(json.dumps(_strict_json(document), indent=2, allow_nan=False))
+
+
 def _fmt_std(value: float, std: float) -> str:
     return f"{value:.6g} ± {std:.2g}" if math.isfinite(std) else f"{value:.6g} (exact fit, no std)"
 
@@ -83,7 +100,7 @@ def cmd_fit(args) -> int:
                       tension_prior=_prior(args.tension_prior), n_elements=args.elements or DEFAULT_ELEMENTS,
                       method=args.method)
     if args.json:
-        print(json.dumps(fit.as_dict(), indent=2))
+        _print_json(fit.as_dict())
         return 0
     r = fit.result
     print(f"fit of {fit.directory} block {fit.block} (nominal {fit.tension_nominal_N:g} N; FRFs from "
@@ -126,7 +143,7 @@ def _fit_table(args) -> int:
     n_elements = args.elements or 64
     result = fit_frequency_table(entries, free=free, calibrate_on=args.calibrate_on, n_elements=n_elements)
     if args.json:
-        print(json.dumps(result.as_dict(), indent=2))
+        _print_json(result.as_dict())
         return 0
     cal = ", ".join(f"{t:g}" for t in result.calibrate_on_N)
     _print_table(result, f"frequency fit calibrated on {cal} N")

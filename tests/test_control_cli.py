@@ -11,7 +11,9 @@ FAST = ["--elements", "32", "--modes", "6", "--record", "1.5"]
 
 def test_lqr_json_keys(capsys):
     assert main(["lqr", *FAST, "--no-sweeps", "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
+    def reject(constant: str):
+        raise ValueError(f"non-JSON constant {constant} in the output")
+    out = json.loads(capsys.readouterr().out, parse_constant=reject)
     for key in ("settling_time_s", "peak_voltage_V", "open_loop_settling_time_s",
                 "closed_loop_damping_ratios", "sensor_ranking", "settling_time_envelope_s",
                 "actuator_moment_per_volt_Nm_per_V", "paper", "full_order", "lqg", "riccati_residual_rel"):

@@ -11,6 +11,13 @@ from labstand.cli import main
 from test_fit_update import TRUE, _write_archive, measured
 
 
+def strict_json(text: str) -> dict:
+    """Parse as strict JSON: NaN and Infinity are not JSON (jq and browsers reject them)."""
+    def reject(constant: str):
+        raise ValueError(f"non-JSON constant {constant} in the output")
+    return json.loads(text, parse_constant=reject)
+
+
 def run(capsys, *argv: str) -> tuple[int, str, str]:
     code = main(list(argv))
     out = capsys.readouterr()
@@ -21,12 +28,16 @@ def test_table2_json_says_which_rows_calibrate(capsys):
     code, out, _ = run(capsys, "fit", "--frequencies", "paper", "--free", "patch_position,patch_mass,patch_stiffness",
                        "--calibrate-on", "10.5", "--json")
     assert code == 0
-    doc = json.loads(out)
+    doc = strict_json(out)
     assert set(doc["parameters"]) == {"patch_position_m", "patch_mass_scale", "patch_stiffness_scale"}
+    # three parameters on three rows fit exactly: no scatter to estimate a std from
+    assert all(p["std"] is None for p in doc["parameters"].values())
     assert doc["parameters"]["patch_position_m"]["unit"] == "m"
     used = {(m["tension_N"], m["used_for"]) for m in doc["modes"]}
     assert (10.5, "calibration") in used and (6.9, "prediction") in used and (10.5, "prediction") not in used
     assert doc["worst_error_pct"]["prediction"] <= 6.5
+    code, out, _ = run(capsys, "fit", "--frequencies", "paper", "--json")  # every row calibrates
+    assert code == 0 and strict_json(out)["worst_error_pct"]["prediction"] is None
 
 
 def test_table2_text_prints_both_tables(capsys, tmp_path):
@@ -56,7 +67,7 @@ def test_archive_fit_json(capsys, tmp_path):
     code, out, _ = run(capsys, "fit", str(tmp_path / "s"), "--free", "tension,patch_position,kv_damping,actuator",
                        "--band", "5,325", "--tension-prior", "10.2,0.1", "--json")
     assert code == 0
-    doc = json.loads(out)
+    doc = strict_json(out)
     assert set(doc["parameters"]) == {"tension_N", "patch_position_m", "kv_scale", "actuator_scale"}
     t = doc["parameters"]["tension_N"]
     assert t["unit"] == "N" and t["value"] == pytest.approx(10.2, rel=0.01) and t["std"] > 0
