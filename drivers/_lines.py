@@ -40,18 +40,31 @@ class LineLink:
         self.write_terminator = write_terminator
         self.read_terminator = read_terminator
         self.timeout_s = timeout_s
+        self._stale = False
 
     def send(self, command: str) -> None:
-        """Write one command line."""
+        """Write one command line.
+
+        After a timeout or a cut-off reply the rest of that reply may still arrive; it is discarded first
+        (when the transport can), or it would be read as the reply to this command.
+        """
         try:
             data = command.encode("ascii") + self.write_terminator
         except UnicodeEncodeError as exc:
             raise InstrumentError("command is not ASCII", instrument=self.instrument, command=command) from exc
+        if self._stale:
+            reset = getattr(self.transport, "reset_input", None)
+            if callable(reset):
+                log.debug("%s: discarding input left over from the failed reply", self.instrument)
+                reset()
+            self._stale = False
         self.transport.write(data)
 
     def read_line(self, command: str) -> str:
         """Read one reply line (terminator stripped) to ``command``."""
         raw = self.transport.read_until(self.read_terminator, self.timeout_s)
+        if not raw or not raw.endswith(self.read_terminator):
+            self._stale = True
         if not raw:
             raise InstrumentTimeout("no reply (check cable, port settings and address)",
                                     instrument=self.instrument, command=command, reply=raw)

@@ -32,6 +32,8 @@ class Transport(Protocol):
 
     def close(self) -> None: ...
 
+    # Optional: ``reset_input()`` drops bytes that arrived unasked; LineLink calls it after a failed reply.
+
 
 @runtime_checkable
 class BinaryBlockTransport(Transport, Protocol):
@@ -130,6 +132,13 @@ class VisaTransport:
                 raise
         log.debug("%s -> %r", self.name, chunks)
         return chunks
+
+    def reset_input(self) -> None:
+        """Device clear: empties the instrument's output queue, where a late reply (``*OPC?``) would wait."""
+        try:
+            self._res.clear()
+        except NotImplementedError:  # pyvisa-sim and some pyvisa-py sessions have no device clear
+            log.warning("%s: this VISA backend cannot device-clear; a late reply may remain queued", self.name)
 
     def write_binary_values(self, command: str, values: Sequence[float], datatype: str = "f",
                             is_big_endian: bool = False, termination: str = "\n") -> None:

@@ -9,7 +9,7 @@ import pytest
 from drivers._lines import GarbledReplyError, PartialReplyError
 from drivers.keysight33500b import Keysight33500B, ScpiError
 from drivers.transport import VisaTransport
-from fakes.transport import TIMEOUT, ExpectedProtocol
+from fakes.transport import TIMEOUT, ExpectedProtocol, Late
 from labstand.errors import InstrumentError, InstrumentTimeout, SafetyLimitError
 
 OK = b'+0,"No error"\n'
@@ -203,3 +203,33 @@ def test_pyvisa_sim_silence_is_a_timeout(sim_generator):
     # ABOR has no reply: the VISA transport turns the VISA timeout into an empty read, the driver names it.
     with pytest.raises(InstrumentTimeout, match="ABOR"):
         sim_generator._link.query("ABOR")
+
+
+def test_late_opc_reply_is_cleared_before_going_safe():
+    # A '1' arriving after the *OPC? timeout would otherwise be read as the SYST:ERR? reply to ABOR.
+    g, t = gen([(b"*OPC?\n", Late(b"", b"1\n"))] + step("ABOR") + step("SOUR1:FUNC DC")
+               + step("SOUR1:VOLT:OFFS 0") + step("OUTP1 OFF"))
+    with pytest.raises(InstrumentTimeout):
+        g.wait_done(0.5)
+    g.safe_state()
+    assert t.resets == 1
+    t.assert_done()
+
+
+def test_visa_reset_input_is_a_device_clear():
+    class Clearable:
+        cleared = 0
+
+        def clear(self):
+            self.cleared += 1
+
+    transport = VisaTransport.__new__(VisaTransport)
+    transport.name, transport._res = "X", Clearable()
+    transport.reset_input()
+    assert transport._res.cleared == 1
+
+
+def test_pyvisa_sim_without_device_clear_keeps_working(sim_generator, caplog):
+    sim_generator.transport.reset_input()
+    assert "cannot device-clear" in caplog.text
+    assert sim_generator.identify().startswith("Agilent Technologies,33522B")

@@ -4,7 +4,7 @@ import pytest
 
 from drivers._lines import GarbledReplyError, PartialReplyError
 from drivers.loadcell import Calibration, Dpm3, MeterOverrange, OmegaISeries
-from fakes.transport import TIMEOUT, ExpectedProtocol
+from fakes.transport import TIMEOUT, ExpectedProtocol, Late
 from labstand.errors import InstrumentError, InstrumentTimeout
 
 CAL = Calibration(newtons_per_unit=0.1, zero_units=2.0)
@@ -118,4 +118,22 @@ def test_meter_identify_and_state():
     m, t = dpm([(b"*1B1\r", b"  +012.0\r"), (b"*1B1\r", b"  +012.0\r")], command_mode=False)
     assert m.identify() == "Transducer Techniques DPM-3 at COM4"
     assert m.read_state()["tension_N"] == pytest.approx(1.0)
+    t.assert_done()
+
+
+def test_late_rest_of_a_cut_off_reply_is_discarded_not_read_as_the_next_reading():
+    # Read as the next reply, the tail '7.4' would pass for a valid reading of 7.4 units.
+    m, t = omega([(b"*X01\r", Late(b"X0110", b"7.4\r")), (b"*X01\r", b"X01107.4\r")])
+    with pytest.raises(PartialReplyError):
+        m.reading_units()
+    assert m.reading_units() == pytest.approx(107.4)
+    assert t.resets == 1
+    t.assert_done()
+
+
+def test_input_is_not_reset_after_good_replies():
+    m, t = omega([(b"*X01\r", b"075.4\r"), (b"*X01\r", b"075.4\r")])
+    m.reading_units()
+    m.reading_units()
+    assert t.resets == 0
     t.assert_done()
