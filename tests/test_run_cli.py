@@ -249,3 +249,24 @@ def test_ctrl_c_mid_scan_is_journalled_and_exits_130(tmp_path):
     archive = SessionArchive.open(out)
     assert archive.status == "interrupted" and 2 <= len(archive.completed_points("T10p50N")) < 16
     assert [e["cause"] for e in archive.events() if e["kind"] == "interruption"] == ["ctrl-c"]
+
+
+@needs_sim
+def test_same_session_and_seed_give_bit_identical_archives(tmp_path):
+    path = small_session(tmp_path, count=2, averages=2)
+    first = run_session(load_session(path), out=tmp_path / "a", progress=False)
+    second = run_session(load_session(path), out=tmp_path / "b", progress=False)
+    a, b = SessionArchive.open(first.archive), SessionArchive.open(second.archive)
+    assert a.metadata.seed == b.metadata.seed == 11
+    block = a.blocks()[0]
+    for pa, pb in zip(a.points(block), b.points(block), strict=True):
+        assert len(pa.attempts) == len(pb.attempts)
+        for ta, tb in zip(pa.attempts, pb.attempts):
+            for name in ("drive_command_V", "drive_monitor_V", "velocity_m_s"):
+                assert np.array_equal(getattr(ta.bursts, name), getattr(tb.bursts, name)), name
+            assert np.array_equal(ta.frf.H1, tb.frf.H1, equal_nan=True)  # H1 is NaN at 0 Hz
+    path.write_text(path.read_text().replace("seed = 11", "seed = 12"))
+    third = SessionArchive.open(run_session(load_session(path), out=tmp_path / "c", progress=False).archive)
+    va = a.points(block)[0].attempts[0].bursts.velocity_m_s
+    vc = third.points(block)[0].attempts[0].bursts.velocity_m_s
+    assert va.shape == vc.shape and not np.array_equal(va, vc)

@@ -251,8 +251,11 @@ def run_session(session: Session | None = None, *, out: str | Path | None = None
                           f"continue with: labstand run --resume {directory}")
             exc.archive_dir = directory  # type: ignore[attr-defined]  # lets the CLI name it in its hint
             raise
-        points = archive_points(archive)
-        archive.close()
+        try:
+            points = archive_points(archive)
+        finally:
+            # every point is on disk: a failure to summarise must not leave the session looking killed
+            archive.close()
         status = "complete" if len(points) == plan.n_points * len(plan.tensions_N) else "incomplete"
     return RunResult(archive=directory, simulated=simulated, status=status, points=points, measured=measured,
                      wall_s=time.monotonic() - t0)
