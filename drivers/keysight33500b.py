@@ -22,6 +22,7 @@ from drivers._lines import GarbledReplyError, LineLink
 from drivers.transport import BinaryBlockTransport
 from labstand.errors import InstrumentError, SafetyLimitError
 from labstand.hal.base import InstrumentBase
+from labstand.hal.safety import check_source_waveform
 
 log = logging.getLogger(__name__)
 
@@ -138,13 +139,11 @@ class Keysight33500B(InstrumentBase):
         if u.ndim != 1 or u.size < 8 or u.size > self.max_points:
             raise SafetyLimitError(f"arb must be 1-D with 8…{self.max_points} points, got shape {u.shape}")
         peak = float(np.max(np.abs(u)))
-        if peak == 0 or not np.isfinite(peak):
-            raise SafetyLimitError("arb is all zeros or not finite")
-        if peak > self.max_amplitude_V:
-            raise SafetyLimitError(f"chirp peak {peak:.4g} V exceeds the source limit {self.max_amplitude_V:.4g} V")
-        if abs(u[0]) > 1e-3 * peak or abs(u[-1]) > 1e-3 * peak:
-            raise SafetyLimitError("chirp must start and end at 0 V: the generator idles at the first point "
-                                   f"and holds the last (first {u[0]:.4g} V, last {u[-1]:.4g} V)")
+        if peak == 0:
+            raise SafetyLimitError("arb is all zeros: nothing to scale to the ±1 arb range")
+        # The generator idles at the first point and holds the last: both must be 0 V to well within the peak.
+        u = check_source_waveform(u, fs_Hz, max_amplitude_V=self.max_amplitude_V, source="source",
+                                  zero_tolerance_V=min(1e-3, 1e-3 * peak))
         ch = self.channel
         self._write(f"SOUR{ch}:DATA:VOL:CLE")
         self._write("FORM:BORD SWAP")

@@ -20,9 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from labstand.errors import InstrumentError, SafetyLimitError
+from labstand.errors import InstrumentError
 from labstand.hal.base import InstrumentBase
 from labstand.hal.records import BurstRecord, Channel
+from labstand.hal.safety import check_source_waveform
 
 log = logging.getLogger(__name__)
 
@@ -256,16 +257,7 @@ class NiDaqChirpSource(InstrumentBase):
                 "loaded_samples": int(loaded[0].size) if loaded else 0}
 
     def load(self, samples_V: np.ndarray, fs_Hz: float) -> None:
-        u = np.array(samples_V, dtype=float)
-        if u.ndim != 1 or u.size < 2 or not np.all(np.isfinite(u)):
-            raise SafetyLimitError(f"drive must be finite and 1-D with >= 2 samples, got shape {u.shape}")
-        peak = float(np.max(np.abs(u)))
-        if peak > self.max_amplitude_V:
-            raise SafetyLimitError(f"drive peak {peak:.4g} V exceeds the AO limit {self.max_amplitude_V:.4g} V")
-        if abs(u[0]) > 1e-3 or abs(u[-1]) > 1e-3:
-            raise SafetyLimitError(f"drive must start and end at 0 V (first {u[0]:.4g}, last {u[-1]:.4g} V): "
-                                   "an AO channel holds its last value")
-        u.setflags(write=False)
+        u = check_source_waveform(samples_V, fs_Hz, max_amplitude_V=self.max_amplitude_V, source="AO")
         self.dev.pending_drive = (u, float(fs_Hz))
         self.dev.armed = False
 

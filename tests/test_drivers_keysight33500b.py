@@ -233,3 +233,14 @@ def test_pyvisa_sim_without_device_clear_keeps_working(sim_generator, caplog):
     sim_generator.transport.reset_input()
     assert "cannot device-clear" in caplog.text
     assert sim_generator.identify().startswith("Agilent Technologies,33522B")
+
+
+@pytest.mark.parametrize("fs,bad,match", [(0.0, None, "sample rate"), (1e4, np.nan, "finite")])
+def test_bad_rate_or_samples_send_nothing(fs, bad, match):
+    u = CHIRP.copy()
+    if bad is not None:
+        u[3] = bad
+    g, t = gen([])
+    with pytest.raises(SafetyLimitError, match=match):
+        g.load(u, fs)
+    t.assert_done()

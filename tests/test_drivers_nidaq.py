@@ -202,3 +202,10 @@ def test_driver_missing_error_from_factory_is_translated():
     dev = NiDaqDevice("Dev1", task_factory=factory)
     with pytest.raises(DaqUnavailable, match="sim"):
         dev.acquire(N, FS, None, 1.0)
+
+
+def test_chirp_source_rejects_a_zero_sample_rate():
+    ni, dev, daq, src = make()
+    with pytest.raises(SafetyLimitError, match="sample rate"):
+        src.load(DRIVE, 0.0)
+    assert dev.pending_drive is None

@@ -5,7 +5,7 @@ import pytest
 
 from drivers.trek import Trek50750
 from labstand.errors import SafetyLimitError
-from labstand.hal import Amplifier, BurstRecord, Channel, VoltageBudget
+from labstand.hal import Amplifier, BurstRecord, Channel, VoltageBudget, check_source_waveform
 
 FS = 10_000.0
 T = np.arange(2000) / FS
@@ -87,3 +87,22 @@ def test_burst_record_is_frozen_and_indexed():
         BurstRecord(fs_Hz=100.0, channels=(ch, other), t_start_s=0.0)
     with pytest.raises(ValueError, match="fs_Hz"):
         BurstRecord(fs_Hz=0.0, channels=(ch,), t_start_s=0.0)
+
+
+@pytest.mark.parametrize("u,fs,match", [
+    (np.array([0.0, 0.5, 0.0]), 0.0, "sample rate"),
+    (np.array([0.0, np.nan, 0.0]), 1e3, "finite"),
+    (np.array([[0.0, 0.5, 0.0]]), 1e3, "1-D"),
+    (np.array([0.0, 1.5, 0.0]), 1e3, "exceeds the AO limit 1 V"),
+    (np.array([0.0, 0.5, 0.01]), 1e3, "start and end at 0 V"),
+])
+def test_source_waveform_checks(u, fs, match):
+    with pytest.raises(SafetyLimitError, match=match):
+        check_source_waveform(u, fs, max_amplitude_V=1.0, source="AO")
+
+
+def test_source_waveform_is_a_read_only_copy():
+    u = np.array([0.0, 0.5, 0.0])
+    out = check_source_waveform(u, 1e3, max_amplitude_V=1.0, source="AO")
+    u[1] = 9.0
+    assert out[1] == 0.5 and not out.flags.writeable

@@ -16,10 +16,10 @@ from labstand.hal.roles import (
     ScanStage,
     VibrometerChannel,
 )
-from labstand.hal.safety import BudgetReport, VoltageBudget, compare_monitor
+from labstand.hal.safety import BudgetReport, VoltageBudget, check_source_waveform, compare_monitor
 
 __all__ = [
     "Acquisition", "Amplifier", "BudgetReport", "BurstRecord", "Channel", "ChirpSource", "Instrument",
     "InstrumentBase", "LoadCell", "MonitorCheck", "ROLE_PROTOCOLS", "STANDARD_CHANNELS", "ScanStage",
-    "VibrometerChannel", "VoltageBudget", "compare_monitor",
+    "VibrometerChannel", "VoltageBudget", "check_source_waveform", "compare_monitor",
 ]

@@ -118,6 +118,43 @@ class VoltageBudget:
         return BudgetReport(peak_input_V=peak_in, peak_output_V=peak_out, peak_current_A=current)
 
 
+def check_source_waveform(samples_V: np.ndarray, fs_Hz: float, *, max_amplitude_V: float, source: str,
+                          zero_tolerance_V: float = 1e-3) -> np.ndarray:
+    """A source's own checks on a drive waveform before it is loaded; nothing is output.
+
+    Parameters
+    ----------
+    samples_V : numpy.ndarray
+        Shape (n,), volts at the source output.
+    fs_Hz : float
+        Sample rate, Hz.
+    max_amplitude_V : float
+        The source's peak limit, V.
+    source : str
+        Named in the error messages (``"AO"``, ``"source"``).
+    zero_tolerance_V : float
+        How close to 0 V the first and last samples must be, V: an output holds its last value.
+
+    Returns
+    -------
+    numpy.ndarray
+        A read-only float copy of the waveform, shape (n,).
+    """
+    u = np.array(samples_V, dtype=float)
+    if u.ndim != 1 or u.size < 2 or not np.all(np.isfinite(u)):
+        raise SafetyLimitError(f"drive must be finite and 1-D with >= 2 samples, got shape {u.shape}")
+    if not fs_Hz > 0:
+        raise SafetyLimitError(f"sample rate must be > 0 Hz, got {fs_Hz!r}")
+    peak = float(np.max(np.abs(u)))
+    if peak > max_amplitude_V:
+        raise SafetyLimitError(f"drive peak {peak:.4g} V exceeds the {source} limit {max_amplitude_V:.4g} V")
+    if abs(u[0]) > zero_tolerance_V or abs(u[-1]) > zero_tolerance_V:
+        raise SafetyLimitError(f"drive must start and end at 0 V (first {u[0]:.4g}, last {u[-1]:.4g} V): "
+                               "an output holds its last value")
+    u.setflags(write=False)
+    return u
+
+
 def compare_monitor(input_V: np.ndarray, monitor_V: np.ndarray, *, gain: float, monitor_ratio: float,
                     tolerance: float) -> MonitorCheck:
     """The amplifier's monitor read-back after a burst against gain x input.
