@@ -132,6 +132,17 @@ def test_page_content(report, archive_dir):
         assert f'src="{name}"' in text
 
 
+def test_lqr_section_states_the_paper_comparison(report):
+    text = report.read_text(encoding="utf-8")
+    for name in ("lqr_uncontrolled.png", "lqr_controlled.png", "lqr_voltage.png", "lqr_sensors.png"):
+        assert f'src="{name}"' in text
+    assert "q1 = 100, q2 = 1, r = 0.01" in text and "κ = 3.04e-08 N·m/V" in text
+    assert "The paper reports the strip damped out after 0.15 s with a 40 V peak" in text
+    # Table 1's kappa: millivolts, nothing like the paper's 40 V
+    peak_V = float(text.split("This design on this model:")[1].split(" V, with")[0].split("peak ")[-1])
+    assert 0 < peak_V < 0.1
+
+
 def _table_rows(text: str, block: str) -> list[list[str]]:
     rows = []
     for chunk in text.split("<tr>")[1:]:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import importlib
 import logging
-import math
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -22,6 +21,7 @@ from labstand.errors import LabstandError
 from labstand.model import StripModel
 from labstand.report import modal, plots
 from labstand.report.page import Page, Table
+from labstand.report.tension import mean_tension_N
 
 log = logging.getLogger(__name__)
 
@@ -30,8 +30,9 @@ RECORD_S = 1.0
 FS_HZ = 4000.0
 #: Control is designed on a coarser mesh: the full-order plant has 2 n_dof states.
 CONTROL_ELEMENTS = 64
-#: What can go wrong inside a control package whose interface is still moving.
-_CONTROL_ERRORS = (LabstandError, ValueError, ArithmeticError, np.linalg.LinAlgError, TypeError, AttributeError)
+#: How a design or simulation fails on a given model (DesignError is a LabstandError); a TypeError or
+#: AttributeError is a bug in this module or labstand.control and must not be turned into a note.
+_CONTROL_ERRORS = (LabstandError, ValueError, ArithmeticError, np.linalg.LinAlgError)
 
 
 def _import(name: str) -> tuple[ModuleType | None, str]:
@@ -42,12 +43,11 @@ def _import(name: str) -> tuple[ModuleType | None, str]:
 
 
 def _session_tension_N(archive: SessionArchive) -> float:
+    """Mean load-cell reading of the first block that has one, else the first nominal tension [N]."""
     for block in archive.blocks():
         summaries = archive.point_summaries(block)
-        values = [float(s[k]) for s in summaries for k in ("tension_before_N", "tension_after_N")
-                  if isinstance(s.get(k), (int, float)) and math.isfinite(float(s[k]))]
-        if values:
-            return float(np.mean(values))
+        if summaries:
+            return mean_tension_N(summaries, archive.plan.tension_of(block))
     return float(archive.plan.tensions_N[0])
 
 
@@ -70,10 +70,12 @@ def add_control_section(page: Page, archive: SessionArchive, out_dir: Path, *, n
         log.warning("LQR section skipped: %s", exc)
         page.note(f"No LQR figures: the control package failed ({type(exc).__name__}: {exc}).")
         return
-    weights = getattr(design, "weights", None)
-    page.paragraph(f"LQR designed by labstand.control on the {getattr(design, 'n_modes', '?')}-mode model at "
-                   f"T = {tension_N:.2f} N ({model.n_elements} elements), weights {weights}; response of the "
-                   f"full-order model to the paper's initial displacement, zero velocity.")
+    w = design.weights
+    kappa = model.design.patch.moment_per_volt_Nm_per_V
+    page.paragraph(f"LQR designed by labstand.control on the {design.n_modes}-mode model at T = {tension_N:.2f} N "
+                   f"({model.n_elements} elements), weights q1 = {w.q1:g}, q2 = {w.q2:g}, r = {w.r:g} (the "
+                   f"paper's [100 1 0.01] by default), actuator κ = {kappa:.3g} N·m/V; response of the full-order "
+                   f"model to the paper's initial displacement sin(3πx/L)/256, zero velocity.")
     length = model.design.length_m
     picks = [length / 6.0, length / 2.0]
     cols = [int(np.argmin(np.abs(open_loop.x_m - x))) for x in picks]
@@ -92,7 +94,7 @@ def add_control_section(page: Page, archive: SessionArchive, out_dir: Path, *, n
     page.figure(name, "PZT voltage the LQR controller commands.")
 
     def _settle(value: Any) -> str:
-        return "not within the record" if value is None else f"{1e3 * float(value):.1f} ms"
+        return f"not within the {RECORD_S:g} s record" if value is None else f"{1e3 * float(value):.1f} ms"
 
     page.table(Table(headers=("quantity", "uncontrolled", "controlled"), rows=(
         ("peak |w| [mm]", f"{1e3 * np.abs(open_loop.displacement_m).max():.3f}",
@@ -103,28 +105,27 @@ def add_control_section(page: Page, archive: SessionArchive, out_dir: Path, *, n
          _settle(closed_loop.settling_time_energy_s())),
         ("peak PZT voltage [V]", "0", f"{closed_loop.peak_voltage_V:.3g}"),
     )))
+    settled = closed_loop.settling_time_energy_s()
+    page.note(f"The paper reports the strip damped out after {sim.PAPER_SETTLING_TIME_S:g} s with a "
+              f"{sim.PAPER_PEAK_VOLTAGE_V:g} V peak. This design on this model: energy settling (1 %) "
+              f"{_settle(settled)} controlled, {_settle(open_loop.settling_time_energy_s())} uncontrolled, peak "
+              f"{closed_loop.peak_voltage_V:.3g} V, with κ = {kappa:.3g} N·m/V. See `labstand lqr` for the "
+              f"sweeps over κ and r.")
     _sensor_ranking(page, model, np.asarray(archive.plan.x_m, dtype=float), out_dir)
 
 
 def _sensor_ranking(page: Page, model: StripModel, candidates_m: np.ndarray, out_dir: Path) -> None:
-    func = None
-    for name in ("labstand.control", "labstand.control.sensors", "labstand.control.lqr"):
-        module, _ = _import(name)
-        if module is not None and callable(getattr(module, "rank_sensors", None)):
-            func = getattr(module, "rank_sensors")
-            break
-    if func is None:
-        page.note("No sensor ranking: labstand.control offers no rank_sensors() yet.")
+    control, why = _import("labstand.control")
+    if control is None:
+        page.note(f"No sensor ranking: {why}.")
         return
     try:
-        ranking = func(model, candidates_m)
-        rows = [(float(getattr(r, "x_m")), float(getattr(r, "score"))) for r in ranking]
+        rows = [(r.x_m, r.score) for r in control.rank_sensors(model, candidates_m)]
     except _CONTROL_ERRORS as exc:
-        page.note(f"No sensor ranking: rank_sensors() failed or returned an unknown form "
-                  f"({type(exc).__name__}: {exc}).")
+        page.note(f"No sensor ranking: rank_sensors() failed ({type(exc).__name__}: {exc}).")
         return
     if not rows:
-        page.note("rank_sensors() returned no candidate.")
+        page.note("The session plans no scan point to rank.")
         return
     name = plots.save(plots.bars([f"{100 * x:.1f}" for x, _ in rows], np.array([s for _, s in rows]),
                                  "Sensor ranking: observability score [m² s⁻¹ J⁻¹] per scan point",

@@ -30,6 +30,7 @@ from labstand.model.paper import paper_frequencies
 from labstand.report import modal, optional, plots
 from labstand.report.control_section import add_control_section
 from labstand.report.page import Page, Table
+from labstand.report.tension import mean_tension_N
 
 log = logging.getLogger(__name__)
 
@@ -71,12 +72,6 @@ def _fmt(value: Any, digits: int = 4) -> str:
     if isinstance(value, float):
         return "—" if math.isnan(value) else f"{value:.{digits}g}"
     return str(value)
-
-
-def _block_tension_N(summaries: Sequence[dict[str, Any]], nominal_N: float) -> float:
-    readings = [float(s[k]) for s in summaries for k in ("tension_before_N", "tension_after_N")
-                if isinstance(s.get(k), (int, float)) and math.isfinite(float(s[k]))]
-    return float(np.mean(readings)) if readings else float(nominal_N)
 
 
 def _header(page: Page, archive: SessionArchive) -> None:
@@ -158,7 +153,7 @@ def _block_section(page: Page, archive: SessionArchive, block: str, out_dir: Pat
         return None
     pairs = archive.point_frfs(block)
     reference = str(pairs[0][1].reference)
-    tension_N = _block_tension_N(summaries, nominal)
+    tension_N = mean_tension_N(summaries, nominal)
     design = modal.design_for(tension_N, meta.session_config)
     model = StripModel(design, n_elements)
     fe = model.modes(N_MODES)
@@ -210,14 +205,7 @@ def _fit_section(page: Page, archive: SessionArchive, block: str,
     if fit is None:
         page.note(f"No updated model for {block}: {why}. The comparison below uses the nominal FE model.")
         return None
-    try:
-        return _show_fit(page, archive, block, fit, n_elements)
-    except (AttributeError, TypeError, KeyError) as exc:
-        # labstand.fit's result changed shape: say so rather than lose the whole report
-        log.warning("cannot show the fit of %s: %s", block, exc)
-        page.note(f"No updated model for {block}: its fit result has an unexpected form ({type(exc).__name__}: "
-                  f"{exc}). The comparison below uses the nominal FE model.")
-        return None
+    return _show_fit(page, archive, block, fit, n_elements)
 
 
 def _show_fit(page: Page, archive: SessionArchive, block: str, fit: Any,
