@@ -62,6 +62,7 @@ def test_uff_round_trip(archive, tmp_path, binary):
         assert frf["orddenom_spec_data_type"] == 1 and frf["orddenom_axis_units_lab"] == "V"
         assert frf["abscissa_spec_data_type"] == 18 and frf["abscissa_axis_units_lab"] == "Hz"
         assert frf["ordinate_axis_lab"] == "Velocity" and frf["ordinate_axis_units_lab"] == "m/s"
+        assert frf["id1"].strip() == f"H1 velocity per {point.frf.reference}"
         np.testing.assert_allclose(frf["x"], point.frf.f_Hz, rtol=1e-5, atol=1e-12)
         if binary:
             np.testing.assert_array_equal(frf["data"], point.frf.H1)

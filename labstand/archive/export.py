@@ -89,7 +89,9 @@ def _block_frfs(archive: SessionArchive, block: str, estimator: str, include_fai
     if not pairs:
         raise ArchiveError(f"{archive.directory}: block {block} has no point with an FRF"
                            f"{'' if include_failed else ' (failed points excluded; see --include-failed)'}")
-    return [attrs for attrs, _ in pairs], _band(stack_frfs(pairs, estimator=estimator), band_Hz)
+    # what the FRF is per volt of travels with each row: UFF's 'V' label alone cannot say it
+    rows = [dict(attrs, reference=frf.reference) for attrs, frf in pairs]
+    return rows, _band(stack_frfs(pairs, estimator=estimator), band_Hz)
 
 
 def _band(matrix: FrfMatrix, band_Hz: tuple[float, float] | None) -> FrfMatrix:
@@ -155,7 +157,7 @@ def uff_datasets(archive: SessionArchive, *, estimator: str = "H1", blocks: Sequ
                 frf = kind == "FRF"
                 dset = pyuff.prepare_58(
                     binary=int(binary),
-                    id1=f"{estimator} velocity / drive voltage" if frf else f"coherence for {estimator}",
+                    id1=f"{estimator} velocity per {attrs['reference']}" if frf else f"coherence for {estimator}",
                     id2=f"{block} T={attrs['tension_nominal_N']:g} N point {attrs['point_index']} x={attrs['x_m']:.6f} m",
                     id3=f"status {attrs['status']} retries {attrs['retries']} min_coherence {attrs['min_coherence']:.4f}",
                     id4=f"session {archive.directory.name} started {created}",
