@@ -27,6 +27,12 @@ def test_foh_discretisation_equals_the_analog_filter_at_the_samples(kind):
 def test_low_pass_rejects_bad_specs():
     with pytest.raises(ConfigError, match="kind"):
         LowPassSpec(kind="elliptic")
+    with pytest.raises(ConfigError, match="an integer 1 .. 10"):
+        LowPassSpec(order=2.5)
+    with pytest.raises(ConfigError, match="cutoff"):
+        LowPassSpec(cutoff_Hz=float("nan"))
+    with pytest.raises(ValueError):
+        discretise_low_pass(LowPassSpec(), 2048.0).sos[0, 0] = 1.0  # the cached filter is shared: read-only
     with pytest.raises(ConfigError, match="Nyquist"):
         discretise_low_pass(LowPassSpec(cutoff_Hz=350.0), 600.0)
 

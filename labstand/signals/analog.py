@@ -35,10 +35,12 @@ class LowPassSpec:
         if self.kind not in LOW_PASS_KINDS:
             raise ConfigError("unknown low-pass kind", key="kind", value=self.kind,
                               allowed=", ".join(LOW_PASS_KINDS))
-        if not (1 <= int(self.order) <= 10) or int(self.order) != self.order:
-            raise ConfigError("low-pass order must be an integer 1..10", key="order", value=self.order)
-        if not self.cutoff_Hz > 0:
-            raise ConfigError("low-pass cutoff must be > 0 Hz", key="cutoff_Hz", value=self.cutoff_Hz)
+        if isinstance(self.order, bool) or not isinstance(self.order, (int, np.integer)) \
+                or not 1 <= self.order <= 10:
+            raise ConfigError("bad low-pass order", key="order", value=self.order, allowed="an integer 1 .. 10")
+        if not (isinstance(self.cutoff_Hz, (int, float)) and np.isfinite(self.cutoff_Hz) and self.cutoff_Hz > 0):
+            raise ConfigError("bad low-pass cutoff", key="cutoff_Hz", value=self.cutoff_Hz,
+                              allowed="a finite frequency > 0 Hz")
 
 
 @dataclass(frozen=True)
@@ -83,7 +85,8 @@ def discretise_low_pass(spec: LowPassSpec, fs_Hz: float) -> DiscreteLowPass:
     zd, _pd, _kd = signal.ss2zpk(Ad, Bd, Cd, Dd)
     pd = np.exp(p / fs_Hz)
     zd = zd[np.isfinite(zd)]
-    dc = float(np.real(np.prod(1.0 - zd) / np.prod(1.0 - pd))) if zd.size else float(np.real(1.0 / np.prod(1.0 - pd)))
+    dc = float(np.real(np.prod(1.0 - zd) / np.prod(1.0 - pd)))  # the empty product is 1
     sos = signal.zpk2sos(zd, pd, 1.0 / dc)
+    sos.setflags(write=False)  # cached and shared by every caller
     log.debug("low-pass %s discretised at %g Hz: %d sections", spec, fs_Hz, sos.shape[0])
     return DiscreteLowPass(sos=sos, fs_Hz=float(fs_Hz), spec=spec)
