@@ -135,6 +135,9 @@ def _build_nidaq(role: str, c: Mapping[str, Any], ctx: BackendContext, link: NiD
     if c["device"] != dev.device:
         raise ConfigError("the chirp source must be the [daq] device", file=file, key="chirp_source.device",
                           value=c["device"], allowed=repr(dev.device))
+    if dev.ao_channel is None:
+        raise ConfigError("the nidaq chirp source plays on the [daq] AO channel, which is not set", file=file,
+                          key="daq.ao_channel", value=None, allowed="an AO channel such as \"ao0\"")
     return NiDaqChirpSource(dev, max_amplitude_V=c["max_amplitude_V"])
 
 

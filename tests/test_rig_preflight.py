@@ -41,6 +41,26 @@ def test_one_failing_instrument_does_not_stop_the_others():
     assert "FAIL" in table and "load_cell" in table
 
 
+@pytest.mark.parametrize("rig", [LAB, ALT], ids=["lab", "alt"])
+def test_preflight_sends_only_queries(rig):
+    # Every line any instrument received is a read: no move, home, range set, output or task.
+    bench = FakeBench()
+    assert all(e.ok for e in preflight(rig, backends=bench.backends()))
+    reads = {
+        "generator": lambda line: line.endswith("?"),
+        "zaber": lambda line: line.split(":")[0].split()[-2] == "get",
+        "ofv3001": lambda line: line in ("VELO?", "OVR"),
+        "ofv5000": lambda line: line.startswith(("Get,", "GetDevInfo,")),
+        "omega": lambda line: line == "*X01",
+        "dpm3": lambda line: line in ("*1A1", "*1B1"),  # A1 selects command mode, it outputs nothing
+    }
+    sent = {name: getattr(bench, name).lines for name in reads}
+    assert sum(len(lines) for lines in sent.values()) >= 6
+    for name, is_read in reads.items():
+        assert all(is_read(line) for line in sent[name]), (name, sent[name])
+    assert bench.ni.calls == [] and bench.drive_level_V() == 0.0
+
+
 def test_preflight_invalid_rig_connects_nothing(tmp_path):
     p = tmp_path / "rig.toml"
     p.write_text('[daq]\nbackend = "nidaq"\ndevice = 3\n')

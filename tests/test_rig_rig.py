@@ -133,3 +133,15 @@ def test_backend_returning_the_wrong_thing_is_rejected(tmp_path):
     p.write_text('[scan_stage]\nbackend = "wrong"\n')
     with pytest.raises(ConfigError, match="does not implement ScanStage"):
         Rig.open(p, backends={"wrong": wrong})
+
+
+def test_nidaq_chirp_source_without_an_ao_channel_names_the_key(tmp_path):
+    text = LAB.read_text().replace('ao_channel = "ao0"', "")
+    assert "ao_channel" not in text.split("[daq]")[1]
+    p = tmp_path / "rig.toml"
+    p.write_text(text)
+    bench = FakeBench()
+    with pytest.raises(ConfigError) as info:
+        Rig.open(p, backends=bench.backends())
+    assert info.value.key == "daq.ao_channel" and str(p) in str(info.value) and "ao0" in str(info.value)
+    assert bench.ni.calls == []
