@@ -127,7 +127,8 @@ def test_page_content(report, archive_dir):
     assert "T10p50N: FE model updated to the measurement (labstand.fit)" in text and "actuator_scale" in text
     assert 'class="status-retried"' in text and 'class="status-failed"' in text
     assert "T10p50N: 9 ok, 1 retried, 1 failed" in text
-    for name in ("T8p80N_frf_all.png", "T10p50N_modes.png", "T10p50N_mac.png", "tension_sweep.png",
+    for name in ("T8p80N_frf_all.png", "T10p50N_modes.png", "T10p50N_mac.png", "T10p50N_stabilization.png",
+                 "tension_sweep.png",
                  "tension_history.png", "T10p50N_quality.png"):
         assert f'src="{name}"' in text
 

@@ -524,7 +524,7 @@ def plot_stabilization(chart: StabilizationChart, *, identified_Hz: Sequence[flo
     ax.set_xlim(*chart.band_Hz)
     twin = ax.twinx()
     twin.semilogy(chart.mif_f_Hz, chart.mif, color="0.3", lw=0.8)
-    twin.set_ylabel("mode indicator (normalised)")
+    twin.set_ylabel("mode indicator (normalised) [1]")
     ax.legend(loc="upper left", fontsize="small")
     ax.set_title("LSCF stabilization chart")
     return fig

@@ -25,6 +25,7 @@ import numpy as np
 
 from labstand.archive import ArchiveError, FrfMatrix, SessionArchive
 from labstand.errors import DataFormatError
+from labstand.fit.modal_id import plot_stabilization
 from labstand.model import StripModel
 from labstand.model.paper import paper_frequencies
 from labstand.report import modal, optional, plots
@@ -268,6 +269,14 @@ def _mode_section(page: Page, block: str, matrix: FrfMatrix, model: StripModel, 
                       f"unit maximum at the measured points (paper Figures 7 and 8). Measured: {method}.")
     name = plots.save(plots.mac_matrix(M, f"{block}: MAC measured vs FE [1]"), out_dir, f"{block}_mac.png")
     page.figure(name, "Modal assurance criterion between measured and FE shapes at the measured points.")
+    chart = getattr(ident, "chart", None) if ident is not None else None
+    if chart is not None and chart.order.size:
+        fig = plot_stabilization(chart, identified_Hz=measured_f[:n])
+        fig.axes[0].set_title(f"{block}: LSCF stabilization chart, model order [-] against frequency [Hz]")
+        name = plots.save(fig, out_dir, f"{block}_stabilization.png")
+        page.figure(name, "Stabilization chart of the LSCF identification: poles per model order (circles: stable "
+                          "in frequency, damping and participation; crosses: in frequency only; dots: new), over "
+                          "the normalised mode indicator; dotted lines: the identified modes.")
     return BlockModes(block=block, tension_N=tension_N, measured_f_Hz=measured_f[:n],
                       fe_f_Hz=np.asarray(fe_f_Hz, dtype=float), mac_diagonal=diag, method=method)
 
