@@ -94,6 +94,16 @@ def test_tension_prior_combines_with_the_data(true_frfs):
     assert both.parameter("tension_N").std < alone.parameter("tension_N").std
 
 
+def test_a_prior_on_a_fixed_tension_is_reported_as_ignored(true_frfs, caplog):
+    H, coh = true_frfs
+    res = fit_frfs(F_HZ, X_M, H, coherence=coh, n_averages=N_AVERAGES, design=TRUE, free="actuator",
+                   tension_prior=TensionPrior(9.0, 0.01), max_nfev=5)
+    assert "tension prior 9 +- 0.01 N ignored" in caplog.text
+    # and it really is not in the residual: the data alone, with the truth's tension, fit to noise level
+    assert res.parameter("actuator_scale").value == pytest.approx(1.0, rel=0.01)
+    assert res.n_residuals == 2 * X_M.size * res.n_lines
+
+
 def test_sign_inverted_measurement_is_detected(true_frfs):
     H, coh = true_frfs
     res = fit_frfs(F_HZ, X_M, -H, coherence=coh, n_averages=N_AVERAGES, design=NOMINAL.with_tension(9.4),

@@ -231,6 +231,10 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     coh = None if coherence is None else np.atleast_2d(np.asarray(coherence, dtype=float))
     design = design or StripDesign()
     names = parse_free(free)
+    if tension_prior is not None and "tension_N" not in names:
+        # a prior on a fixed parameter constrains nothing: say so rather than look as if it were used
+        log.warning("tension prior %.4g +- %.2g N ignored: tension_N is not a free parameter (free: %s)",
+                    tension_prior.mean_N, tension_prior.std_N, ", ".join(names))
     vec = ParameterVector(design, names, bounds)
     lo_b, hi_b = vec.bounds_vector()
     band = (f >= band_Hz[0]) & (f <= band_Hz[1]) & np.all(np.isfinite(Hmeas), axis=0) & (f > 0)
