@@ -145,3 +145,24 @@ def test_nidaq_chirp_source_without_an_ao_channel_names_the_key(tmp_path):
         Rig.open(p, backends=bench.backends())
     assert info.value.key == "daq.ao_channel" and str(p) in str(info.value) and "ao0" in str(info.value)
     assert bench.ni.calls == []
+
+
+@pytest.mark.parametrize("rig_path", [LAB, ALT], ids=["lab", "alt"])
+def test_every_load_through_the_rig_passes_the_budget_first(rig_path):
+    bench = FakeBench()
+    # 0.5 V peak at 4 kHz: within both sources' 1 V limit and the 60 V rating, but 100 nF x 50 x 12.6 kV/s
+    # = 63 mA is over the Trek's 50 mA, which only the budget knows.
+    fs = 40_000.0
+    t = np.arange(400) / fs
+    fast = 0.5 * np.sin(np.pi * t / t[-1]) ** 2 * np.sin(2 * np.pi * 4000 * t)
+    with Rig.open(rig_path, roles=["chirp_source"], backends=bench.backends()) as rig:
+        assert "amplifier" in rig.roles  # opened with the source: it holds the budget
+        sent_before = list(bench.generator.lines)
+        with pytest.raises(SafetyLimitError, match="current limit"):
+            rig.chirp_source.load(fast, fs)
+        with pytest.raises(SafetyLimitError, match="bimorph rated voltage"):
+            rig.chirp_source.load(3 * CHIRP, FS)  # checked before the source's own 1 V limit
+        assert bench.generator.lines == sent_before and bench.ni.calls == []
+        assert rig.chirp_source.read_state()["loaded_samples" if rig_path == LAB else "output_on"] in (0, False)
+        rig.chirp_source.load(CHIRP, FS)
+    assert bench.drive_level_V() == 0.0

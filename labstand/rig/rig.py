@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from labstand.errors import ConfigError
+from labstand.hal.base import InstrumentBase
 from labstand.hal.roles import (ROLE_PROTOCOLS, Acquisition, Amplifier, ChirpSource, LoadCell, ScanStage,
                                 VibrometerChannel)
 from labstand.hal.safety import BudgetReport
@@ -33,6 +34,48 @@ def build_instrument(config: RigConfig, role: str, context: BackendContext) -> A
                           f"implement {protocol.__name__}", file=str(config.path or "<rig>"),
                           key=f"{role}.backend", value=rc.backend)
     return instrument
+
+
+class BudgetedChirpSource(InstrumentBase):
+    """The rig's chirp source: every waveform passes the amplifier's voltage budget before it is loaded.
+
+    So the budget holds for every caller of ``rig.chirp_source.load``, not only for those that remember
+    :meth:`Rig.check_drive`. Everything else goes to the wrapped source; driver-specific attributes too.
+    """
+
+    def __init__(self, source: ChirpSource, amplifier: Amplifier) -> None:
+        self.source = source
+        self.amplifier = amplifier
+
+    def load(self, samples_V: np.ndarray, fs_Hz: float) -> None:
+        self.amplifier.check_waveform(samples_V, fs_Hz)
+        self.source.load(samples_V, fs_Hz)
+
+    def arm(self) -> None:
+        self.source.arm()
+
+    def fire(self) -> None:
+        self.source.fire()
+
+    def wait_done(self, timeout_s: float) -> None:
+        self.source.wait_done(timeout_s)
+
+    def identify(self) -> str:
+        return self.source.identify()
+
+    def read_state(self) -> dict[str, Any]:
+        return self.source.read_state()
+
+    def safe_state(self) -> None:
+        self.source.safe_state()
+
+    def close(self) -> None:
+        self.source.close()
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ("source", "amplifier"):  # not set yet (copy, unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.source, name)
 
 
 class Rig:
@@ -64,7 +107,8 @@ class Rig:
         rig : path or RigConfig
             Rig file or already validated configuration.
         roles : iterable of str, optional
-            Open only these roles (default: all present).
+            Open only these roles (default: all present). The amplifier is opened with the chirp source,
+        whose voltage budget it holds.
         backends : Mapping[str, factory], optional
             Extra factories by name (see :func:`labstand.rig.load_rig`).
 
@@ -77,6 +121,8 @@ class Rig:
             if role not in config.roles:
                 raise ConfigError("role not in the rig file", file=str(config.path or "<rig>"), key=role,
                                   allowed=", ".join(config.roles) or "no roles configured")
+        if "chirp_source" in wanted and "amplifier" in config.roles and "amplifier" not in wanted:
+            wanted.append("amplifier")  # the source's voltage budget lives in the amplifier
         context = BackendContext(rig_path=config.path, rig=config)
         result = cls(config, {}, context)
         try:
@@ -86,6 +132,13 @@ class Rig:
         except BaseException:
             result.shutdown(raise_errors=False)
             raise
+        source = result._instruments.get("chirp_source")
+        if source is not None:
+            if "amplifier" in result._instruments:
+                result._instruments["chirp_source"] = BudgetedChirpSource(source, result._instruments["amplifier"])
+            else:
+                log.warning("%s has no [amplifier]: drive waveforms are checked only against the source's "
+                            "own limits, not the voltage budget", config.path or "<rig>")
         return result
 
     def __contains__(self, role: object) -> bool:
