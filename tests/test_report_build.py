@@ -58,9 +58,11 @@ def _attempt(frf: FrfData | None, t0: _dt.datetime, tension_N: float, passed: bo
                    quality={"clipped": False, "monitor_error_rel": 0.002})
 
 
-def make_archive(directory: Path, *, seed: int = 3, tensions_N=TENSIONS_N, skip_block: str | None = None) -> Path:
+def make_archive(directory: Path, *, seed: int = 3, tensions_N=TENSIONS_N, skip_block: str | None = None,
+                 amplifier_input_point: int | None = None) -> Path:
     """An archive whose FRFs are the FE model's (velocity per monitor volt) with a little noise;
-    in the 10.5 N block point 2 needed a retry and point 5 failed."""
+    in the 10.5 N block point 2 needed a retry and point 5 failed. ``amplifier_input_point``: that
+    point's FRF is per amplifier-input volt instead (a block mixing references)."""
     rng = np.random.default_rng(seed)
     plan = ArchivePlan(x_m=X_M, tensions_N=tensions_N, details={"averages": 1})
     rig = {"amplifier": {"gain": 50.0, "monitor_ratio": MONITOR_RATIO}}
@@ -80,6 +82,10 @@ def make_archive(directory: Path, *, seed: int = 3, tensions_N=TENSIONS_N, skip_
                 noise = 1 + 0.01 * (rng.standard_normal(F_HZ.size) + 1j * rng.standard_normal(F_HZ.size))
                 coh = np.clip(0.995 - 0.02 * rng.random(F_HZ.size), 0, 1)
                 frf = FrfData(f_Hz=F_HZ, H1=H[i] * noise, H2=H[i] * noise, coherence=coh)
+                if i == amplifier_input_point:
+                    per_input = H[i] * noise * MONITOR_RATIO * 50.0
+                    frf = FrfData(f_Hz=F_HZ, H1=per_input, H2=per_input, coherence=coh,
+                                  reference="amplifier_input_V")
                 t_point = t0 + _dt.timedelta(minutes=len(archive.completed_points(block)) + 30 * tensions_N.index(tension))
                 tension_read = tension + 0.05 * rng.standard_normal()
                 if tension == 10.5 and i == 2:
@@ -193,6 +199,15 @@ def test_missing_parts_give_notes_not_errors(half_done_dir, tmp_path, monkeypatc
     assert "No LQR figures: labstand.control.lqr is not importable" in text
     for src in _images(page).src:
         assert (page.parent / src).stat().st_size > 0
+
+
+def test_a_block_mixing_frf_references_is_said_on_the_page(tmp_path):
+    directory = make_archive(tmp_path / "mixed", tensions_N=(10.5,), amplifier_input_point=0)
+    text = build_report(directory, tmp_path / "out", fit_model=False).read_text(encoding="utf-8")
+    assert ("The FRFs of T10p50N are per volt of different records (amplifier_input_V, drive_monitor_V)"
+            in text)
+    clean = build_report(make_archive(tmp_path / "one", tensions_N=(10.5,)), tmp_path / "out1", fit_model=False)
+    assert "per volt of different records" not in clean.read_text(encoding="utf-8")
 
 
 def test_cli_report_json(half_done_dir, tmp_path, capsys):

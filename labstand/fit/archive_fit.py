@@ -41,7 +41,7 @@ class ArchiveFit:
     directory : archive path
     block : block name
     tension_nominal_N : the block's nominal tension [N]
-    reference : the FRFs' drive record ('drive_monitor_V' or 'drive_command_V')
+    reference : what the FRFs are per volt of (one of labstand.archive.FRF_REFERENCES)
     input_scale : PZT volts per FRF reference volt used for the model [V/V]
     tension_readings_N : load-cell readings of the block's points (before and after each) [N]
     n_averages : averages per FRF used for the coherence weights (None: unknown, weights relative)

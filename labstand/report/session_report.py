@@ -152,8 +152,13 @@ def _block_section(page: Page, archive: SessionArchive, block: str, out_dir: Pat
     except (ArchiveError, DataFormatError) as exc:
         page.note(f"No FRF figure for block {block}: {exc}")
         return None
-    pairs = archive.point_frfs(block)
-    reference = str(pairs[0][1].reference)
+    references = sorted({str(frf.reference) for _, frf in archive.point_frfs(block)})
+    reference = references[0]
+    if len(references) > 1:
+        # one figure, one unit: the model curve can only be scaled to one of them
+        page.note(f"The FRFs of {block} are per volt of different records ({', '.join(references)}): their "
+                  f"levels are not comparable, and the model below is scaled for {reference}. Reprocess the "
+                  f"points against one drive record.")
     tension_N = mean_tension_N(summaries, nominal)
     design = modal.design_for(tension_N, meta.session_config)
     model = StripModel(design, n_elements)
