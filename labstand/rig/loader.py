@@ -122,15 +122,22 @@ def load_rig(path: str | Path, *, backends: Mapping[str, Callable[..., Any]] | N
         Unreadable file, bad TOML, unknown table or key, wrong type, bad port, value out of limits.
     """
     p = Path(path)
+    return validate_rig(read_toml(p, "rig file"), path=p, backends=backends)
+
+
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """Parse a TOML file; ConfigError naming the file when it cannot be read or is not TOML.
+
+    ``what`` says which kind of file it is in the message (``"rig file"``, ``"session file"``).
+    """
     try:
-        text = p.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ConfigError(f"cannot read rig file: {exc.strerror}", file=str(p)) from exc
+        raise ConfigError(f"cannot read {what}: {exc.strerror}", file=str(path)) from exc
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"not valid TOML: {exc}", file=str(p)) from exc
-    return validate_rig(data, path=p, backends=backends)
+        raise ConfigError(f"not valid TOML: {exc}", file=str(path)) from exc
 
 
 def validate_rig(data: Mapping[str, Any], *, path: Path | None = None,
