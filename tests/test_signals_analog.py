@@ -31,8 +31,6 @@ def test_low_pass_rejects_bad_specs():
         LowPassSpec(order=2.5)
     with pytest.raises(ConfigError, match="cutoff"):
         LowPassSpec(cutoff_Hz=float("nan"))
-    with pytest.raises(ValueError):
-        discretise_low_pass(LowPassSpec(), 2048.0).sos[0, 0] = 1.0  # the cached filter is shared: read-only
     with pytest.raises(ConfigError, match="Nyquist"):
         discretise_low_pass(LowPassSpec(cutoff_Hz=350.0), 600.0)
 

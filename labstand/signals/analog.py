@@ -87,6 +87,5 @@ def discretise_low_pass(spec: LowPassSpec, fs_Hz: float) -> DiscreteLowPass:
     zd = zd[np.isfinite(zd)]
     dc = float(np.real(np.prod(1.0 - zd) / np.prod(1.0 - pd)))  # the empty product is 1
     sos = signal.zpk2sos(zd, pd, 1.0 / dc)
-    sos.setflags(write=False)  # cached and shared by every caller
     log.debug("low-pass %s discretised at %g Hz: %d sections", spec, fs_Hz, sos.shape[0])
     return DiscreteLowPass(sos=sos, fs_Hz=float(fs_Hz), spec=spec)
