@@ -19,7 +19,7 @@ import numpy as np
 from labstand.errors import InstrumentError, SafetyLimitError
 from labstand.hal.base import InstrumentBase
 from labstand.hal.records import BurstRecord, MonitorCheck
-from labstand.hal.safety import BudgetReport, VoltageBudget, compare_monitor
+from labstand.hal.safety import BudgetReport, VoltageBudget, check_source_waveform, compare_monitor
 from sim_backends.world import SimWorld
 
 log = logging.getLogger(__name__)
@@ -70,19 +70,8 @@ class SimChirpSource(_SimInstrument):
 
     def load(self, samples_V: np.ndarray, fs_Hz: float) -> None:
         self._call("load")
-        u = np.array(samples_V, dtype=float)
-        if u.ndim != 1 or u.size < 2 or not np.all(np.isfinite(u)):
-            raise SafetyLimitError(f"drive must be finite and 1-D with >= 2 samples, got shape {u.shape}")
-        if not fs_Hz > 0:
-            raise SafetyLimitError(f"sample rate must be > 0 Hz, got {fs_Hz!r}")
-        limit = self.world.chirp.max_amplitude_V
-        peak = float(np.max(np.abs(u)))
-        if peak > limit:
-            raise SafetyLimitError(f"drive peak {peak:.4g} V exceeds the source limit {limit:.4g} V")
-        if abs(u[0]) > 1e-3 or abs(u[-1]) > 1e-3:
-            raise SafetyLimitError(f"drive must start and end at 0 V (first {u[0]:.4g}, last {u[-1]:.4g} V): "
-                                   "an output holds its last value")
-        u.setflags(write=False)
+        u = check_source_waveform(samples_V, fs_Hz, max_amplitude_V=self.world.chirp.max_amplitude_V,
+                                  source="source")
         self.world.drive = (u, float(fs_Hz))
         self.world.drive_armed = False
 

@@ -38,11 +38,11 @@ Keys (every table optional except ``[session].rig``; defaults are the ScanPlan d
     timeout_margin_s = 5.0
 
     [quality]
-    band_Hz = [5.0, 320.0]
-    min_coherence = 0.9
+    band_Hz = [50.0, 320.0]          # modes 1-3
+    min_coherence = 0.7
+    coherence_quantile = 0.2         # 80 % of the lines must pass; 0: the minimum over the band
     max_retries = 2
-    check_monitor = true
-    coherence_quantile = 0.0         # 0: the minimum over the band must pass; 0.2: 80 % of the lines
+    check_monitor = true             # monitor vs gain x input through the rig's [conditioning]
 
     [scan]
     home_stage = true
@@ -51,20 +51,16 @@ Keys (every table optional except ``[session].rig``; defaults are the ScanPlan d
 from __future__ import annotations
 
 import logging
-import sys
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 from labstand.errors import ConfigError
-from labstand.scan.plan import STRIP_LENGTH_M, config_message, AcquisitionSettings, QualityGate, ScanPlan, equally_spaced_points
+from labstand.rig.loader import read_toml
+from labstand.scan.plan import (STRIP_LENGTH_M, AcquisitionSettings, QualityGate, ScanPlan, config_message,
+                                equally_spaced_points)
 from labstand.signals.chirp import ChirpSpec
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 log = logging.getLogger(__name__)
 
@@ -323,15 +319,7 @@ def load_session(path: str | Path) -> Session:
         Unreadable file, bad TOML, unknown table or key, wrong type, value out of range, missing rig file.
     """
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read session file: {exc.strerror}", file=str(p)) from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"not valid TOML: {exc}", file=str(p)) from exc
-    return session_from_mapping(data, file=p)
+    return session_from_mapping(read_toml(p, "session file"), file=p)
 
 
 def session_from_archive_config(config: Mapping[str, Any], *, archive_dir: str | Path) -> Session:
