@@ -53,7 +53,14 @@ def _print_table(study: LqrStudy) -> None:
     print(f"{'closed loop':>12} {_fmt_s(d['settling_time_s'], rec):>10} "
           f"{_fmt_s(d['settling_time_envelope_s'], rec):>10} {_fmt_v(d['peak_voltage_V']):>10}")
     print(f"{'paper':>12} {d['paper']['settling_time_s']:>8.2f} s {'':>10} {d['paper']['peak_voltage_V']:>8.0f} V")
-    print("The paper's 0.15 s / 40 V are NOT reproduced with Table 1's kappa; the sweeps show what it takes.")
+    paper = d["paper"]
+    t_ratio, v_ratio = paper["settling_time_ratio"], paper["peak_voltage_ratio"]
+    t_text = "a settling time beyond the record" if t_ratio is None else f"{t_ratio:.3g} x its settling time"
+    v_text = "no stable design" if v_ratio is None else f"{v_ratio:.3g} x its peak voltage"
+    verdict = "reproduced" if paper["reproduced"] else "NOT reproduced"
+    print(f"The paper's {paper['settling_time_s']:g} s / {paper['peak_voltage_V']:g} V are {verdict} "
+          f"(criterion: {paper['criterion']}): this design gives {t_text} and {v_text}, with kappa = "
+          f"{d['actuator_moment_per_volt_Nm_per_V']:.3e} N m/V; the sweeps show what it takes.")
     for title, rows, key in (("actuator scale (r fixed)", study.sweep_actuator, "actuator_scale"),
                              ("r (actuator scale fixed)", study.sweep_r, "r")):
         if not rows:

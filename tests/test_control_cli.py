@@ -21,8 +21,16 @@ def test_lqr_json_keys(capsys):
     assert len(out["closed_loop_damping_ratios"]) == 6
     assert len(out["sensor_ranking"]) == 20
     assert out["actuator_moment_per_volt_Nm_per_V"] == pytest.approx(3.04e-8, rel=1e-2)
-    assert out["paper"] == {"settling_time_s": 0.15, "peak_voltage_V": 40.0,
-                            "weights": {"q1": 100.0, "q2": 1.0, "r": 0.01}}
+    paper = out["paper"]
+    assert (paper["settling_time_s"], paper["peak_voltage_V"]) == (0.15, 40.0)
+    assert paper["weights"] == {"q1": 100.0, "q2": 1.0, "r": 0.01}
+    # the verdict is computed from this run: Table 1's kappa is nowhere near the paper's 40 V
+    assert paper["reproduced"] is False
+    assert paper["peak_voltage_ratio"] == pytest.approx(out["peak_voltage_V"] / 40.0)
+    if out["settling_time_s"] is None:  # not settled inside this short record
+        assert paper["settling_time_ratio"] is None
+    else:
+        assert paper["settling_time_ratio"] == pytest.approx(out["settling_time_s"] / 0.15)
     assert out["full_order"]["stable"] is True
     # Table 1's kappa: the paper's weights ask for millivolts and change nothing
     assert out["peak_voltage_V"] < 0.1
@@ -41,3 +49,11 @@ def test_lqr_rejects_bad_input(capsys):
     assert main(["lqr", "--r", "0", "--no-sweeps"]) == 1
     assert "'r'" in capsys.readouterr().err
     assert main(["lqr", "--actuator-scale", "0", "--no-sweeps"]) == 1
+
+
+def test_lqr_verdict_follows_the_numbers_when_the_actuator_is_strong(capsys):
+    # 1e4 x Table 1's kappa settles in about the paper's time (0.17 s) at a quarter of its 40 V
+    assert main(["lqr", *FAST, "--no-sweeps", "--actuator-scale", "10000", "--json"]) == 0
+    paper = json.loads(capsys.readouterr().out)["paper"]
+    assert 0.5 <= paper["settling_time_ratio"] <= 2.0
+    assert paper["reproduced"] is (0.5 <= paper["peak_voltage_ratio"] <= 2.0)

@@ -72,6 +72,17 @@ class ClosedLoopPoint:
     settling_time_envelope_s: float | None
     peak_voltage_V: float | None
 
+    def paper_comparison(self) -> dict:
+        """This run against the paper's 0.15 s / 40 V: the ratios, and ``reproduced`` when both lie
+        within a factor of 2 (the paper gives one significant figure and no settling definition)."""
+        t, v = self.settling_time_energy_s, self.peak_voltage_V
+        t_ratio = None if t is None else t / PAPER_SETTLING_TIME_S
+        v_ratio = None if v is None else v / PAPER_PEAK_VOLTAGE_V
+        within = (t_ratio is not None and v_ratio is not None and 0.5 <= t_ratio <= 2.0
+                  and 0.5 <= v_ratio <= 2.0)
+        return {"settling_time_ratio": t_ratio, "peak_voltage_ratio": v_ratio, "reproduced": bool(within),
+                "criterion": "settling time and peak voltage both within a factor of 2 of the paper's"}
+
     def as_dict(self) -> dict:
         return dict(self.__dict__)
 
@@ -149,7 +160,7 @@ class LqrStudy:
                 "open_loop_max_real_part_1_s": self.check.open_max_real_part_1_s,
                 "modes": [m.as_dict() for m in self.check.modes]},
             "paper": {"settling_time_s": PAPER_SETTLING_TIME_S, "peak_voltage_V": PAPER_PEAK_VOLTAGE_V,
-                      "weights": {"q1": 100.0, "q2": 1.0, "r": 0.01}},
+                      "weights": {"q1": 100.0, "q2": 1.0, "r": 0.01}, **self.point.paper_comparison()},
             "sweep_actuator_scale": [p.as_dict() for p in self.sweep_actuator],
             "sweep_r": [p.as_dict() for p in self.sweep_r],
             "lqg": {"sensor_x_m": c.sensor_x_m, "process_noise": c.process_noise,
