@@ -233,7 +233,8 @@ def test_instrument_fault_stops_at_0V_and_resume_after_the_fix(tmp_path, capsys)
 @needs_sim
 @pytest.mark.skipif(os.name != "posix", reason="SIGINT")
 def test_ctrl_c_mid_scan_is_journalled_and_exits_130(tmp_path):
-    session = small_session(tmp_path, count=16, averages=3, record_s=2.0)
+    # enough points that the scan cannot end before the signal arrives
+    session = small_session(tmp_path, count=40, averages=3, record_s=2.0)
     out = tmp_path / "arch"
     proc = subprocess.Popen([sys.executable, "-m", "labstand.cli", "run", str(session), "--out", str(out)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -247,7 +248,7 @@ def test_ctrl_c_mid_scan_is_journalled_and_exits_130(tmp_path):
     assert proc.returncode == 130, err
     assert f"continue with: labstand run --resume {out}" in err
     archive = SessionArchive.open(out)
-    assert archive.status == "interrupted" and 2 <= len(archive.completed_points("T10p50N")) < 16
+    assert archive.status == "interrupted" and 2 <= len(archive.completed_points("T10p50N")) < 40
     assert [e["cause"] for e in archive.events() if e["kind"] == "interruption"] == ["ctrl-c"]
 
 

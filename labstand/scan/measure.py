@@ -27,6 +27,7 @@ from labstand.archive.records import Attempt, BurstData, FrfData, PointRecord, u
 from labstand.errors import InstrumentError
 from labstand.hal.records import BurstRecord
 from labstand.scan.capabilities import SettleClock
+from labstand.scan.interrupt import checkpoint
 from labstand.scan.plan import ScanPlan
 from labstand.signals.analog import LowPassSpec, discretise_low_pass
 from labstand.signals.frf import estimate_frf
@@ -58,6 +59,7 @@ def fire_burst(rig: Any, plan: ScanPlan) -> BurstRecord:
 
     The waveform must already be loaded into ``rig.chirp_source``.
     """
+    checkpoint()  # a Ctrl-C stops here, between bursts, with the drive at 0 V
     acq = plan.acquisition
     timeout_s = acq.record_s + acq.timeout_margin_s
     source = rig.chirp_source

@@ -27,6 +27,7 @@ from labstand.archive import ArchivePlan, SessionArchive, block_name, utc_now
 from labstand.errors import ConfigError, InstrumentError
 from labstand.rig import Rig
 from labstand.scan.capabilities import Reseedable, SettleClock, WallClock, find_capability, find_clock, rig_is_simulated
+from labstand.scan.interrupt import checkpoint, deferred_ctrl_c
 from labstand.scan.measure import measure_point
 from labstand.scan.progress import Progress
 from labstand.scan.session import Session, session_from_archive_config
@@ -181,7 +182,7 @@ def run_session(session: Session | None = None, *, out: str | Path | None = None
         raise ConfigError("run_session needs a session or resume=DIR", key="session")
     plan = session.plan
 
-    with Rig.open(session.rig_path, backends=backends) as rig:
+    with Rig.open(session.rig_path, backends=backends) as rig, deferred_ctrl_c():
         check = plan.check(rig)  # before anything moves or is energized
         simulated = rig_is_simulated(rig)
         clock = clock or find_clock(rig) or WallClock()
@@ -230,6 +231,7 @@ def run_session(session: Session | None = None, *, out: str | Path | None = None
                                      first_point=todo[block][0], resumed=len(todo[block]) < plan.n_points)
                 command = plan.drive_waveform()
                 for index in todo[block]:
+                    checkpoint()
                     label = f"{block} x={plan.x_m[index] * 1e3:.1f}mm"
                     meter.start_point(label)
                     record = measure_point(rig, plan, block=block, tension_nominal_N=tension, point_index=index,
