@@ -144,10 +144,11 @@ def _wait_for_points(events: Path, n: int, proc: subprocess.Popen, deadline_s: f
 @needs_sim
 @pytest.mark.skipif(os.name != "posix", reason="SIGKILL")
 def test_kill_minus_9_mid_scan_then_resume(tmp_path):
-    session = small_session(tmp_path, count=16, averages=3, record_s=2.0)
+    # enough points that the scan cannot end before the kill; the report step is not under test
+    session = small_session(tmp_path, count=40, averages=3, record_s=2.0)
     out = tmp_path / "arch"
     proc = subprocess.Popen([sys.executable, "-m", "labstand.cli", "run", str(session), "--out", str(out),
-                             "--quiet"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                             "--quiet", "--no-report"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         seen = _wait_for_points(out / "events.jsonl", 3, proc)
         os.kill(proc.pid, signal.SIGKILL)
@@ -158,14 +159,14 @@ def test_kill_minus_9_mid_scan_then_resume(tmp_path):
     assert proc.returncode == -signal.SIGKILL, "the scan ended before it could be killed"
     archive = SessionArchive.open(out)            # opens after the kill
     done = sorted(archive.completed_points("T10p50N"))
-    assert len(done) >= seen >= 3 and done == list(range(len(done))) and len(done) < 16
+    assert len(done) >= seen >= 3 and done == list(range(len(done))) and len(done) < 40
     assert archive.status == "unfinished"
     before = {i: archive.point("T10p50N", i).frf.H1.copy() for i in done}
 
-    result = cli("run", "--resume", str(out), "--json", "--quiet")
+    result = cli("run", "--resume", str(out), "--json", "--quiet", "--no-report")
     assert result.returncode == 0, result.stderr
     doc = json.loads(result.stdout)
-    assert doc["status"] == "complete" and len(doc["points"]) == 16 and doc["measured"] == 16 - len(done)
+    assert doc["status"] == "complete" and len(doc["points"]) == 40 and doc["measured"] == 40 - len(done)
     archive = SessionArchive.open(out)
     assert archive.is_complete() and archive.status == "complete"
     for i, H1 in before.items():                  # finished points are never rewritten
