@@ -120,10 +120,12 @@ class SimWorld:
 
     # -- faults --------------------------------------------------------------------------------
     def record_fault(self, role: str, kind: str, **detail: Any) -> FaultEvent:
-        """Append a fault to the log (and the log file at WARNING) and return it."""
+        """Append a fault to the log (logged at WARNING, random ones at INFO) and return it."""
         event = FaultEvent(t_s=self.clock.now_s(), role=role, kind=kind, detail=MappingProxyType(detail))
         self.fault_log.append(event)
-        log.warning("sim fault: %s %s at t=%.3f s %s", role, kind, event.t_s, detail)
+        # a scripted fault is news; the world's own random events (speckle dropouts) are routine
+        level = logging.INFO if detail.get("scripted") is False else logging.WARNING
+        log.log(level, "sim fault: %s %s at t=%.3f s %s", role, kind, event.t_s, detail)
         return event
 
     def faults_of(self, role: str) -> FaultScript:
