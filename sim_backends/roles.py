@@ -63,6 +63,10 @@ class SimChirpSource(_SimInstrument):
 
     role, label = "chirp_source", "chirp source"
 
+    @property
+    def max_amplitude_V(self) -> float:
+        return self.world.chirp.max_amplitude_V
+
     def read_state(self) -> dict[str, Any]:
         loaded = self.world.drive
         return self._state(armed=self.world.drive_armed, loaded_samples=int(loaded[0].size) if loaded else 0,

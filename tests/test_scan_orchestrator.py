@@ -110,6 +110,8 @@ class _Fake(InstrumentBase):
 
 
 class FakeSource(_Fake):
+    max_amplitude_V = 5.0
+
     def load(self, samples_V: np.ndarray, fs_Hz: float) -> None:
         self.world.loaded = np.asarray(samples_V, dtype=float).copy()
 
@@ -326,6 +328,8 @@ def test_check_refuses_before_anything_moves(tmp_path):
             replace(outside.plan, x_m=(0.05, 0.215)).check(rig)
         with pytest.raises(SafetyLimitError, match="bimorph rated voltage"):
             replace(outside.plan, excitation=ChirpSpec(amplitude_V=2.0)).check(rig)
+        with pytest.raises(SafetyLimitError, match="chirp source's limit 5 V"):
+            replace(outside.plan, excitation=ChirpSpec(amplitude_V=6.0)).check(rig)
     assert bench.world.moves == [] and bench.world.bursts == 0 and bench.world.loaded is None
     hot = load_session(write_session(tmp_path, "[excitation]\namplitude_V = 2.0\n", name="hot.toml"))
     with pytest.raises(SafetyLimitError):

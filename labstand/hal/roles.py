@@ -47,6 +47,11 @@ class Instrument(Protocol):
 class ChirpSource(Instrument, Protocol):
     """A source that plays one burst of a loaded drive waveform at the amplifier input."""
 
+    @property
+    def max_amplitude_V(self) -> float:
+        """The source's own peak limit, V (the amplifier's voltage budget is checked separately)."""
+        ...
+
     def load(self, samples_V: np.ndarray, fs_Hz: float) -> None:
         """Load the waveform, shape (n,), volts at the amplifier input, sampled at ``fs_Hz``.
 

@@ -334,14 +334,15 @@ class ScanPlan:
         """Check the plan against an opened rig before anything moves or is energized.
 
         ``rig`` is a :class:`labstand.rig.Rig` (or anything with the same role attributes).
-        Checks: every point within the stage limits; the drive waveform against the amplifier's
-        voltage budget (input, output/bimorph rating, capacitive current); the vibrometer offering at
-        least one range. (The chirp below Nyquist is checked when the plan is built.)
+        Checks: every point within the stage limits; the drive waveform against the chirp source's own
+        peak limit and the amplifier's voltage budget (input, output/bimorph rating, capacitive
+        current); the vibrometer offering at least one range. (The chirp below Nyquist is checked
+        when the plan is built.)
 
         Raises
         ------
         SafetyLimitError
-            A point outside the stage limits or a drive beyond the voltage budget.
+            A point outside the stage limits, or a drive beyond the source's limit or the budget.
         ConfigError
             A setting the rig cannot do.
         """
@@ -352,7 +353,13 @@ class ScanPlan:
                 "scan points outside the stage limits "
                 f"[{lo * 1e3:.2f}, {hi * 1e3:.2f}] mm: " + ", ".join(f"{x * 1e3:.2f} mm" for x in outside)
                 + "; move the points (points.x_m) or fix the stage limits in the rig file")
-        budget = rig.check_drive(self.drive_waveform(), self.acquisition.fs_Hz)
+        drive = self.drive_waveform()
+        source_limit_V = float(rig.chirp_source.max_amplitude_V)
+        if float(np.max(np.abs(drive))) > source_limit_V:
+            raise SafetyLimitError(
+                f"chirp amplitude {self.excitation.amplitude_V:g} V exceeds the chirp source's limit "
+                f"{source_limit_V:g} V (rig file [chirp_source] max_amplitude_V); lower excitation.amplitude_V")
+        budget = rig.check_drive(drive, self.acquisition.fs_Hz)
         ranges = tuple(float(r) for r in rig.vibrometer.available_ranges())
         if not ranges:
             raise ConfigError("the vibrometer reports no velocity range", key="vibrometer",

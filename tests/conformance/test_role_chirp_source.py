@@ -47,3 +47,12 @@ def test_absurd_amplitude_is_refused(subject, instrument):
 def test_fire_without_load_is_an_error(instrument):
     with pytest.raises(LabstandError):
         instrument.fire()
+
+
+def test_max_amplitude_is_reported_and_enforced_on_load(subject, instrument):
+    limit = float(instrument.max_amplitude_V)
+    assert 0.0 < limit < 1e3
+    over = CHIRP / np.max(np.abs(CHIRP)) * limit * 1.01
+    with pytest.raises(SafetyLimitError):
+        instrument.load(over, FS)
+    at_zero(subject)
