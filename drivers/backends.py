@@ -206,12 +206,14 @@ polytec_ofv3001 = DriverBackend(
 polytec_ofv5000 = DriverBackend(
     schema={"vibrometer": TableSchema({
         "serial": Field("table", schema=serial_schema(baudrate=115200)),
-        "decoder_index": Field("int", default=0, min=0, max=9),
+        "decoder_index": Field("int", default=0, min=0, max=9, doc="velocity decoder (VeloDec) index"),
+        "filter_index": Field("int", default=0, min=0, max=9, doc="velocity filter (VeloFilter) index"),
         "list_separators": Field("str", default=",;", doc="GetDevInfo list separators (CHECK)"),
         "error_prefix": Field("str", default="error", doc="how error replies start (CHECK)"),
     })},
     open_link=_serial,
     build=lambda role, c, ctx, link: Ofv5000(link, decoder_index=c["decoder_index"],
+                                             filter_index=c["filter_index"],
                                              list_separators=c["list_separators"], error_prefix=c["error_prefix"]),
 )
 

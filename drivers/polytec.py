@@ -129,9 +129,11 @@ class Ofv5000(InstrumentBase):
     has no documented over-range query, so :meth:`overrange` returns None.
     """
 
-    def __init__(self, transport: Transport, *, decoder_index: int = 0, list_separators: str = ",;",
-                 error_prefix: str = "error", timeout_s: float | None = None) -> None:
+    def __init__(self, transport: Transport, *, decoder_index: int = 0, filter_index: int = 0,
+                 list_separators: str = ",;", error_prefix: str = "error", timeout_s: float | None = None) -> None:
         self.decoder_index = decoder_index
+        # the velocity filters are their own device class (VeloFilter), not numbered by decoder
+        self.filter_index = filter_index
         self._separators = list_separators
         self._error_prefix = error_prefix.lower()
         self._link = LineLink(transport, f"Polytec OFV-5000 at {transport.name}", timeout_s=timeout_s)
@@ -215,8 +217,8 @@ class Ofv5000(InstrumentBase):
                                     command=command, reply=reply) from None
 
     def set_low_pass(self, setting: str) -> None:
-        """``Set,VeloFilter,0,LowPassRange,<setting>`` (e.g. ``"20 kHz"``)."""
-        self._ask(f"Set,VeloFilter,{self.decoder_index},LowPassRange,{setting}")
+        """``Set,VeloFilter,<filter_index>,LowPassRange,<setting>`` (e.g. ``"20 kHz"``)."""
+        self._ask(f"Set,VeloFilter,{self.filter_index},LowPassRange,{setting}")
 
     def safe_state(self) -> None:
         """A vibrometer drives nothing: no action."""

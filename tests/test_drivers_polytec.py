@@ -160,6 +160,13 @@ def test_5000_low_pass():
     v, t = ofv5000([(b"Set,VeloFilter,0,LowPassRange,20 kHz\n", b"20 kHz\n")])
     v.set_low_pass("20 kHz")
     t.assert_done()
+    # decoder 1 with filter 0: the filter has its own index
+    v, t = ofv5000([(b"Set,VeloFilter,0,LowPassRange,5 kHz\n", b"5 kHz\n")], decoder_index=1)
+    v.set_low_pass("5 kHz")
+    t.assert_done()
+    v, t = ofv5000([(b"Set,VeloFilter,2,LowPassRange,5 kHz\n", b"5 kHz\n")], filter_index=2)
+    v.set_low_pass("5 kHz")
+    t.assert_done()
 
 
 def test_5000_decoder_discovery_stops_at_first_rejected_index():
