@@ -15,8 +15,6 @@ import argparse
 import contextlib
 import io
 import tempfile
-import time
-from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -29,20 +27,13 @@ from labstand.fit.modal_id import identify_modes
 from labstand.fit.update import DEFAULT_ELEMENTS
 from labstand.model import StripDesign, StripModel
 
+from _timing import best_of_with_result
+
 X_M = np.linspace(0.01, 0.208, 20)
 F_HZ = np.arange(0.0, 400.0001, 0.25)
 NOMINAL = StripDesign()
 TRUE = replace(NOMINAL, tension_N=9.4, kv_damping_Pa_s=8e3,
                patch=replace(NOMINAL.patch, leading_edge_m=0.018, kv_damping_Pa_s=6e5))
-
-
-def best_of(fn: Callable[[], object], repeat: int) -> tuple[float, object]:
-    times, out = [], None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return min(times), out
 
 
 def synthetic_frfs(noise_rel: float = 0.01, n_avg: int = 5, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -95,12 +86,12 @@ def main() -> None:
     truth = StripModel(TRUE, 256).modes(3)
     print(f"truth: {np.round(truth.frequencies_Hz, 3)} Hz, zeta {np.round(100 * truth.damping_ratios, 3)} %")
 
-    t_ours, ident = best_of(lambda: identify_modes(F_HZ, H, x_m=X_M, band_Hz=(5.0, 325.0), coherence=coh),
+    t_ours, ident = best_of_with_result(lambda: identify_modes(F_HZ, H, x_m=X_M, band_Hz=(5.0, 325.0), coherence=coh),
                             args.repeat)
     print(f"labstand LSCF+LSFD (orders 2..40, 20 points): {1e3 * t_ours:7.1f} ms  "
           f"f = {np.round(ident.frequencies_Hz, 3)} Hz")
     try:
-        t_peer, f_peer = best_of(lambda: sdypy_identify(H), args.repeat)
+        t_peer, f_peer = best_of_with_result(lambda: sdypy_identify(H), args.repeat)
         print(f"sdypy-EMA LSCF + select_closest_poles:        {1e3 * t_peer:7.1f} ms  f = {np.round(f_peer, 3)} Hz"
               f"  (ratio peer/labstand {t_peer / t_ours:.1f})")
     except ImportError:
@@ -109,7 +100,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         write_archive(Path(tmp) / "s", H, coh)
         free = "tension,patch_position,kv_damping,actuator"
-        t_fit, fit = best_of(lambda: fit_archive(Path(tmp) / "s", free=free), args.repeat)
+        t_fit, fit = best_of_with_result(lambda: fit_archive(Path(tmp) / "s", free=free), args.repeat)
         r = fit.result
         print(f"fit of one 20-point archive ({free}; {r.n_lines} lines, {DEFAULT_ELEMENTS} elements, "
               f"direct): {t_fit:.2f} s "
@@ -117,12 +108,12 @@ def main() -> None:
         for p in r.parameters:
             print(f"  {p.name:<18} {p.value:.6g} ± {p.std:.2g} {p.unit}")
         print("  MAC of modes 1-3:", [round(m.mac, 5) for m in r.modes], f"residual sigma {r.sigma:.3f}")
-        t64, fit64 = best_of(lambda: fit_archive(Path(tmp) / "s", free=free, n_elements=64), args.repeat)
+        t64, fit64 = best_of_with_result(lambda: fit_archive(Path(tmp) / "s", free=free, n_elements=64), args.repeat)
     print(f"same with 64 elements: {t64:.2f} s, " + ", ".join(
         f"{p.name} {p.value:.6g}" for p in fit64.result.parameters) + f", residual sigma {fit64.result.sigma:.3f}")
 
     for cal in ([10.5], None):
-        t_tab, res = best_of(lambda: fit_frequency_table(paper_table(), calibrate_on=cal), args.repeat)
+        t_tab, res = best_of_with_result(lambda: fit_frequency_table(paper_table(), calibrate_on=cal), args.repeat)
         which = "prediction" if cal else "all"
         print(f"Table 2 fit calibrated on {cal or 'all tensions'}: {t_tab:.2f} s, worst error "
               f"{res.worst_error_pct(which):.2f} % ({which})")

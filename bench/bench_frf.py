@@ -8,8 +8,6 @@ before timing make sure all three compute the same numbers.
 from __future__ import annotations
 
 import argparse
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -18,16 +16,9 @@ import scipy.signal
 from labstand.io import read_npy_records
 from labstand.signals.frf import estimate_frf
 
+from _timing import best_of
+
 IMPACT = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "impact_hammer"
-
-
-def best_of(fn: Callable[[], object], repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def synthetic(n_rec: int = 10, n_ch: int = 2, n: int = 16384, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

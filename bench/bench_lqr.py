@@ -6,7 +6,6 @@ Run: ``python bench/bench_lqr.py [--modes 10 20 30] [--repeat 20]``. Not a timed
 from __future__ import annotations
 
 import argparse
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -14,14 +13,7 @@ import numpy as np
 from labstand.control.lqr import LqrWeights, design_lqr
 from labstand.model import StripDesign, StripModel
 
-
-def _best_of(fn, repeat: int) -> float:
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+from _timing import best_of
 
 
 def main() -> None:
@@ -40,9 +32,9 @@ def main() -> None:
     print(f"{'modes':>5} {'labstand [ms]':>13} {'control.lqr [ms]':>16} {'ratio':>7} {'max |dK|/|K|':>12}")
     for n in args.modes:
         design = design_lqr(model, weights, n)  # warms the model's mode cache: time the design only
-        ours = _best_of(lambda: design_lqr(model, weights, n), args.repeat)
+        ours = best_of(lambda: design_lqr(model, weights, n), args.repeat)
         R = np.array([[weights.r]])
-        theirs = _best_of(lambda: control.lqr(design.A, design.B, design.Q, R), args.repeat)
+        theirs = best_of(lambda: control.lqr(design.A, design.B, design.Q, R), args.repeat)
         K, _, _ = control.lqr(design.A, design.B, design.Q, R)
         diff = np.abs(design.gain_modal - K).max() / np.abs(K).max()
         print(f"{n:>5} {1e3 * ours:>13.3f} {1e3 * theirs:>16.3f} {ours / theirs:>7.2f} {diff:>12.1e}")

@@ -12,20 +12,12 @@ Run: .venv/bin/python bench/bench_model.py
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 
 from labstand.model import StripDesign, StripModel, string_frequencies_Hz
 
-
-def best_of(fn, repeat: int = 5) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+from _timing import best_of
 
 
 def skfem_uniform_beam(design: StripDesign, n_elements: int, n_modes: int) -> np.ndarray:

@@ -28,17 +28,10 @@ from labstand.scan import load_session
 from labstand.scan.reprocess import archive_point_time_data
 from labstand.signals import estimate_frf
 
+from _timing import best_of
+
 ROOT = Path(__file__).resolve().parents[1]
 MOVE_S = 2.0  # a 10 mm stage move with start/stop on the Zaber, s (the plan's estimate)
-
-
-def best_of(fn, repeat: int) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def rig_time_s(archive: SessionArchive, plan) -> tuple[float, int]:

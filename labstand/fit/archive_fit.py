@@ -10,7 +10,6 @@ factors come from the archived rig configuration.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 from collections.abc import Mapping, Sequence
