@@ -13,7 +13,7 @@ import numpy as np
 
 from labstand.control.lqg import (DEFAULT_MEASUREMENT_NOISE, DEFAULT_PROCESS_NOISE, DEFAULT_RANK_MODES,
                                   SensorRanking, design_kalman, rank_sensors, simulate_lqg)
-from labstand.control.lqr import (DEFAULT_DESIGN_MODES, FullOrderCheck, LqrWeights, check_full_order,
+from labstand.control.lqr import (DEFAULT_DESIGN_MODES, FullOrderCheck, LqrDesign, LqrWeights, check_full_order,
                                   damping_ratios, design_lqr)
 from labstand.control.simulate import (ENERGY_FRACTION, ENVELOPE_FRACTION, PAPER_PEAK_VOLTAGE_V,
                                        PAPER_SETTLING_TIME_S, Simulation, simulate_disturbance)
@@ -92,6 +92,12 @@ def closed_loop_point(config: StudyConfig, actuator_scale: float, r: float,
     """Design at (actuator_scale, r), check it on the full model, simulate if it is stable."""
     model = config.model(actuator_scale)
     design = design_lqr(model, replace(config.weights, r=float(r)), config.n_modes)
+    return evaluate_design(config, model, design, actuator_scale, r, keep=keep)
+
+
+def evaluate_design(config: StudyConfig, model: StripModel, design: LqrDesign, actuator_scale: float, r: float,
+                    keep: bool = False) -> tuple[ClosedLoopPoint, Simulation | None, FullOrderCheck]:
+    """Check a design on the full model and simulate it if it is stable (``keep``: return the run)."""
     check = check_full_order(model, design, include_open_loop=keep)
     sim = None
     if check.stable:
@@ -182,8 +188,8 @@ def run_study(config: StudyConfig | None = None, *,
     config = config if config is not None else StudyConfig()
     model = config.model()
     design = design_lqr(model, config.weights, config.n_modes)
-    point, closed, check = closed_loop_point(config, config.actuator_scale, config.weights.r,
-                                             keep=True)
+    point, closed, check = evaluate_design(config, model, design, config.actuator_scale, config.weights.r,
+                                           keep=True)
     open_loop = simulate_disturbance(model, None, t_end_s=config.t_end_s, fs_Hz=config.fs_Hz)
     sweep_a = tuple(closed_loop_point(config, s, config.weights.r)[0] for s in actuator_scales)
     sweep_r = tuple(closed_loop_point(config, config.actuator_scale, r)[0] for r in r_values)
