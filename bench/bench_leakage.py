@@ -3,8 +3,9 @@
 One point (x = 114 mm) of the simulated strip in the lab's air (mode 1: 72 Hz, zeta ~0.12 %, tau ~1.9 s),
 its noise on, continuous time (every burst starts from the last one's tail). Each row spends a test time
 on bursts of one excitation and compares H1 at the mode-1 peak line with the true model's FRF there;
-``end decay`` is the gate's leakage measure (labstand.signals.leakage), ``--plan`` is what
-``labstand run --plan`` predicts from the nominal model. Prints the table and a bar chart of the bias.
+``leakage`` is the gate's measure (labstand.signals.leakage: the end decay of a burst, the transient left
+in a periodic response), ``--plan`` what ``labstand run --plan`` predicts from the nominal model. Prints
+the table and a bar chart of the bias. (Simulation speed: bench/bench_sim.py.)
 
 Run:  .venv/bin/python bench/bench_leakage.py
 """
@@ -12,7 +13,6 @@ Run:  .venv/bin/python bench/bench_leakage.py
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 
@@ -39,15 +39,13 @@ CASES = (
 )
 
 
-def measure(spec: ChirpSpec, record_s: float, bursts: int) -> tuple[float, float, float, float]:
-    """(test time [s], |H1 / H_true - 1| at the mode-1 peak line, leakage measure, wall time [s])."""
+def measure(spec: ChirpSpec, record_s: float, bursts: int) -> tuple[float, float, float]:
+    """(test time [s], |H1 / H_true - 1| at the mode-1 peak line, leakage measure)."""
     world = SimWorld(WorldConfig(seed=5, laser_x_m=X_M))
     n = int(record_s * FS_HZ)
     u = spec.waveform(FS_HZ, n)
     world.drive, world.drive_armed = (u, FS_HZ), True
-    t0 = time.perf_counter()
     recs = [world.acquire(u.size, FS_HZ) for _ in range(bursts)]
-    wall = time.perf_counter() - t0
     mon = np.array([r["drive_monitor"].samples for r in recs]) / world.amplifier.monitor_ratio
     vel = np.array([r["velocity"].samples for r in recs]) * world.range_m_s_per_V
     if spec.is_periodic:
@@ -60,7 +58,7 @@ def measure(spec: ChirpSpec, record_s: float, bursts: int) -> tuple[float, float
     band = np.flatnonzero((est.f_Hz > 65) & (est.f_Hz < 80))
     i = band[np.argmax(np.abs(est.H1[0][band]))]
     truth = world.model().frf([X_M], [est.f_Hz[i]], drive="pzt")[0, 0]
-    return bursts * u.size / FS_HZ, float(abs(est.H1[0][i] / truth - 1)), leak, wall
+    return bursts * u.size / FS_HZ, float(abs(est.H1[0][i] / truth - 1)), leak
 
 
 def plan_verdict(spec: ChirpSpec, record_s: float) -> str:
@@ -72,14 +70,13 @@ def plan_verdict(spec: ChirpSpec, record_s: float) -> str:
 
 def main() -> None:
     print(f"mode-1 peak H1 on the simulated strip at x = {X_M * 1e3:.0f} mm (air 1.2 kg/m^3, noise on)")
-    print(f"{'excitation':47s} {'test time':>9} {'bias':>9} {'leakage':>9}  {'--plan':27s} {'sim x':>6}")
+    print(f"{'excitation':47s} {'test time':>9} {'bias':>9} {'leakage':>9}  --plan")
     rows = []
     for label, spec, record_s, bursts in CASES:
-        test_s, bias, leak, wall = measure(spec, record_s, bursts)
+        test_s, bias, leak = measure(spec, record_s, bursts)
         rows.append((label, bias))
         leak_text = "-" if math.isnan(leak) else f"{100 * leak:.3f}%"
-        print(f"{label:47s} {test_s:8.0f}s {100 * bias:8.3f}% {leak_text:>9}  {plan_verdict(spec, record_s):27s} "
-              f"{test_s / wall:5.0f}x")
+        print(f"{label:47s} {test_s:8.0f}s {100 * bias:8.3f}% {leak_text:>9}  {plan_verdict(spec, record_s)}")
     print("\nbias at the mode-1 peak (log scale, one # per factor of 2 above 0.01 %):")
     for label, bias in rows:
         bar = "#" * max(0, int(round(math.log2(max(bias, 1e-6) / 1e-4))) + 1)

@@ -44,8 +44,8 @@ def skfem_uniform_beam(design: StripDesign, n_elements: int, n_modes: int) -> np
 
 def main() -> None:
     design = StripDesign()
-    bare = design.without_patch()
-    print("== assembly + first 10 modes (undamped), best of 5")
+    bare = design.without_patch().in_vacuum()   # the peer and the closed form have no air
+    print("== assembly + first 10 modes (undamped), best of 5; the patched strip in air, the bare one in a vacuum")
     print(f"{'elements':>8} {'labstand [ms]':>14} {'bare: labstand':>15} {'bare: skfem':>12} "
           f"{'skfem/labstand':>15} {'max |df|/f vs skfem':>20} {'vs closed form':>15}")
     for n in (64, 256, 1024):

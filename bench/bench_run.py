@@ -4,7 +4,7 @@ Run: ``.venv/bin/python bench/bench_run.py [--session sessions/dry_run.toml] [--
 
 Prints, from one run on this machine:
 
-- wall time of the whole ``labstand run`` subprocess (start-up, rig, 20 points x 10 bursts, archive),
+- wall time of the whole ``labstand run`` subprocess (start-up, rig, every point of the session, archive),
   and of the report built afterwards (what ``labstand run`` does without ``--no-report``);
 - the time the same scan takes on the real rig: every burst actually fired (ranging bursts and re-measures
   included) times the record length, plus settle, stage moves and the tension settle; and the ratio;
@@ -37,13 +37,18 @@ MOVE_S = 2.0  # a 10 mm stage move with start/stop on the Zaber, s (the plan's e
 def rig_time_s(archive: SessionArchive, plan) -> tuple[float, int]:
     """Real-rig duration of what the archive holds: every burst fired, settles, moves, tension settles."""
     acq = plan.acquisition
-    bursts = 0
+    bursts, burst_time_s = 0, 0.0
     for block in archive.blocks():
         for rec in archive.points(block):
             for attempt in rec.attempts:
-                bursts += attempt.bursts.n_bursts + int(attempt.quality.get("ranging_bursts", 0))
+                n = attempt.bursts.n_bursts + int(attempt.quality.get("ranging_bursts", 0))
+                bursts += n
+                burst_time_s += n * plan.burst_s       # a record, or every period of a periodic burst
+                if attempt.linearity is not None:      # the stepped sines
+                    bursts += attempt.linearity.n_bursts
+                    burst_time_s += attempt.linearity.n_bursts * attempt.linearity.n_samples / acq.fs_Hz
     n_points = sum(len(archive.completed_points(b)) for b in archive.blocks())
-    return (bursts * acq.record_s + n_points * (acq.settle_s + MOVE_S) + len(plan.tensions_N) * plan.tension_settle_s,
+    return (burst_time_s + n_points * (acq.settle_s + MOVE_S) + len(plan.tensions_N) * plan.tension_settle_s,
             bursts)
 
 

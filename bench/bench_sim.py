@@ -1,9 +1,12 @@
-"""Simulated point vs the real rig: 10 bursts, 2 channels, fs = 2048 Hz, 8 s records.
+"""Simulated points vs the real rig, in continuous simulated time (the strip rings on from burst to burst).
 
-Real time for one point = 10 x record length + settle + stage move (the simulated stage's travel time
-to the next of 20 points). Prints wall time, real time and the factor (target >= 200x).
-A point where tension creep crossed the rebuild threshold also pays a model rebuild (~0.3 s).
-Run:  .venv/bin/python bench/bench_sim.py
+Two configurations of one point, each as the sessions play it: the dry run's burst chirp (5 bursts of 16 s
+records, sweep in the first 4 s) and sessions/periodic.toml's periodic chirp (one burst of 3 + 4 periods of
+4 s), at fs = 2048 Hz, 2 channels, oversample 4, on sessions/rigs/sim.toml's world. Real time for a point =
+the bursts + the DAQ overheads + settle + the stage move to the next of 20 points; plus, on top, one
+ranging burst (auto-range) as measure_point fires it. Prints wall time, real time and the factor (target
+>= 200x). The first point also builds the true model and its plant.
+Run:  .venv/bin/python bench/bench_sim.py      (OPENBLAS_NUM_THREADS=1 on a shared machine)
 """
 
 from __future__ import annotations
@@ -12,40 +15,47 @@ import time
 from pathlib import Path
 
 from labstand.rig import Rig
-from labstand.signals import ChirpSpec, burst_chirp
+from labstand.scan import load_session
 from labstand.sim.backends import factory, world_of
 
 ROOT = Path(__file__).resolve().parents[1]
-FS_HZ = 2048.0
-RECORD_S = 8.0
-N_BURSTS = 10
-SETTLE_S = 2.0          # strip settling after a move before the first burst (session default CHECK)
+SETTLE_S = 0.5          # the sessions' acquisition.settle_s
 
 
-def main() -> None:
-    n = int(FS_HZ * RECORD_S)
-    drive = burst_chirp(ChirpSpec(), FS_HZ, n)
+def point_cost(session_file: str) -> tuple[str, list[tuple[str, float]], float]:
+    plan = load_session(ROOT / "sessions" / session_file).plan
+    fs, n = plan.acquisition.fs_Hz, plan.burst_samples
+    drive = plan.drive_waveform()
+    bursts = plan.acquisition.averages + 1          # the averages and one ranging burst
     with Rig.open(ROOT / "sessions" / "rigs" / "sim.toml", backends={"sim": factory}) as rig:
         world = world_of(rig)
         stage = rig.scan_stage
-        rig.check_drive(drive, FS_HZ)
-        rig.chirp_source.load(drive, FS_HZ)
+        rig.check_drive(drive, fs)
+        rig.chirp_source.load(drive, fs)
         rig.chirp_source.arm()
         stage.move_to(0.010)
         move_s = stage.travel_time_s(0.2 / 19) + world.stage.settle_s
         results = []
         for label, x in (("point 1 (builds the true model)", 0.0205), ("point 2", 0.031), ("point 3", 0.0415)):
-            wall0 = time.perf_counter()
+            wall0, cpu0 = time.perf_counter(), time.process_time()
             stage.move_to(x)
             world.clock.sleep(SETTLE_S)
-            for _ in range(N_BURSTS):
-                rig.daq.acquire(n, FS_HZ, fire=rig.chirp_source.fire)
-            results.append((label, time.perf_counter() - wall0))
-    real_s = N_BURSTS * RECORD_S + SETTLE_S + move_s
-    print(f"one point: {N_BURSTS} bursts x {RECORD_S:g} s at {FS_HZ:g} Hz, 2 channels, oversample "
-          f"{world.config.oversample}, {world.config.n_elements} elements")
-    for label, wall in results:
-        print(f"  {label:38s} wall {wall * 1e3:8.1f} ms   real {real_s:6.1f} s   factor {real_s / wall:8.0f}x")
+            for _ in range(bursts):
+                rig.daq.acquire(n, fs, fire=rig.chirp_source.fire, timeout_s=n / fs + 5.0)
+            results.append((label, time.perf_counter() - wall0, time.process_time() - cpu0))
+    real_s = bursts * (n / fs + world.daq.overhead_s) + SETTLE_S + move_s
+    what = (f"{session_file}: {bursts} bursts x {n / fs:g} s at {fs:g} Hz, 2 channels, oversample "
+            f"{world.config.oversample}, {world.config.n_elements} elements, {world.config.n_modes or 30} modes")
+    return what, results, real_s
+
+
+def main() -> None:
+    for session_file in ("dry_run.toml", "periodic.toml"):
+        what, results, real_s = point_cost(session_file)
+        print(what)
+        for label, wall, cpu in results:
+            print(f"  {label:34s} wall {wall * 1e3:7.1f} ms (cpu {cpu * 1e3:7.1f} ms)   real {real_s:5.1f} s   "
+                  f"factor {real_s / wall:5.0f}x (cpu {real_s / cpu:5.0f}x)")
 
 
 if __name__ == "__main__":

@@ -53,7 +53,7 @@ WORLD_SCHEMA = TableSchema({
     "patch_mass_scale": _f("float", "TRUE factor on the patch mass (1)", min=0.01, max=100.0),
     "patch_stiffness_scale": _f("float", "TRUE factor on the patch bending stiffness (1)", min=0.01, max=100.0),
     "n_elements": _f("int", "elements of the true FE model (128)", min=8, max=1024),
-    "n_modes": _f("int", "modes of the reduced time-response model (30)", min=2, max=200),
+    "n_modes": _f("int", "modes of the reduced model of the strip's state (16)", min=2, max=200),
     "tension_rebuild_threshold_N": _f("float", "rebuild the model past this tension change, N (0.005)",
                                       min=0.0, max=10.0),
     "creep_N": _f("float", "tension lost by creep, N (0)", min=-10.0, max=10.0),

@@ -73,7 +73,9 @@ class WorldConfig:
     n_elements : int
         Elements of the true FE model.
     n_modes : int or None
-        Modes of the reduced model the time response uses (None: the model's default, 30).
+        Modes of the reduced model the strip's state uses (default 16, up to ~2.6 kHz, 8x the band; with
+        the static residual of the rest its FRF is within 1e-3 of the direct solve, as the 30-mode
+        model is within 4e-4, at half the cost; None: the model's default, 30).
     tension_rebuild_threshold_N : float
         The strip model is rebuilt only when the tension moved more than this since the last build, N.
     creep_N : float
@@ -104,7 +106,7 @@ class WorldConfig:
     patch_mass_scale: float = 1.0
     patch_stiffness_scale: float = 1.0
     n_elements: int = 128
-    n_modes: int | None = None
+    n_modes: int | None = 16
     tension_rebuild_threshold_N: float = 0.005
     creep_N: float = 0.0
     creep_time_constant_s: float = 600.0

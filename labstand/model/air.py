@@ -81,8 +81,7 @@ def ribbon_hydrodynamic_function(reynolds) -> np.ndarray:
         raise ValueError(f"Reynolds numbers must be finite and > 0, got {re}")
     fitted = _sader(np.minimum(re, SADER_MAX_REYNOLDS))
     # above the fit's range the ribbon's boundary-layer term keeps its ratio to the cylinder's at the edge
-    edge = _circular(np.array(SADER_MAX_REYNOLDS))
-    beyond = 1.0 + (_sader(np.array(SADER_MAX_REYNOLDS)) - 1.0) / (edge - 1.0) * (_circular(re) - 1.0)
+    beyond = 1.0 + _BOUNDARY_LAYER_RATIO * (_circular(re) - 1.0)
     return np.where(re > SADER_MAX_REYNOLDS, beyond, fitted)
 
 
@@ -99,6 +98,11 @@ def _sader(re: np.ndarray) -> np.ndarray:
     omega = (polyval(tau, _SADER_RE_NUM) / polyval(tau, _SADER_RE_DEN)
              + 1j * polyval(tau, _SADER_IM_NUM) / polyval(tau, _SADER_IM_DEN))
     return omega * _circular(re)
+
+
+#: (Gamma_2D - 1) / (Gamma_circ - 1) at Re = SADER_MAX_REYNOLDS, held above it.
+_BOUNDARY_LAYER_RATIO = complex((_sader(np.array(SADER_MAX_REYNOLDS)) - 1.0)
+                                / (_circular(np.array(SADER_MAX_REYNOLDS)) - 1.0))
 
 
 def flexural_inviscid_factor(kappa) -> np.ndarray:
@@ -137,11 +141,11 @@ class AirLoad:
 
 def air_load(*, density_kg_m3: float, viscosity_Pa_s: float, width_m: float, mass_per_length_kg_m: float,
              tension_N: float, bending_stiffness_Nm2: float, wavenumbers_1_m: np.ndarray,
-             iterations: int = 6) -> AirLoad:
+             tolerance: float = 1e-12, max_iterations: int = 20) -> AirLoad:
     """m_n and c_n of a ribbon at wavenumbers k_n, each at the frequency the bare strip has there.
 
     omega_n solves omega^2 (rho A + m(k_n, omega)) = T k_n^2 + EI k_n^4 (a fixed point: m depends on
-    omega only through the small viscous part, so a few iterations converge to round-off).
+    omega only through the small viscous part, so it converges fast: iterated to ``tolerance``).
     """
     k = np.asarray(wavenumbers_1_m, dtype=float)
     two_d = math.pi * density_kg_m3 * width_m ** 2 / 4.0
@@ -151,10 +155,13 @@ def air_load(*, density_kg_m3: float, viscosity_Pa_s: float, width_m: float, mas
         return AirLoad(k, omega / (2 * math.pi), zero, zero.copy(), 0.0)
     stiffness = np.maximum(tension_N * k ** 2 + bending_stiffness_Nm2 * k ** 4, 1e-300)
     mass = np.full_like(k, two_d)
-    for _ in range(iterations):
+    inviscid = flexural_inviscid_factor(k * width_m)
+    for _ in range(max_iterations):
         omega = np.sqrt(stiffness / (mass_per_length_kg_m + mass))
-        gamma = hydrodynamic_function(k * width_m, density_kg_m3 * omega * width_m ** 2 / (4.0 * viscosity_Pa_s))
-        mass = two_d * gamma.real
+        gamma = inviscid * ribbon_hydrodynamic_function(density_kg_m3 * omega * width_m ** 2 / (4.0 * viscosity_Pa_s))
+        previous, mass = mass, two_d * gamma.real
+        if np.all(np.abs(mass - previous) <= tolerance * np.abs(mass)):
+            break
     return AirLoad(wavenumbers_1_m=k, frequencies_Hz=omega / (2 * math.pi), added_mass_kg_m=mass,
                    damping_Ns_m2=two_d * omega * gamma.imag, two_d_mass_kg_m=two_d)
 

@@ -17,6 +17,7 @@ part, kept factored (:class:`AirOperator`) so that solvers can treat it as a low
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,18 +75,41 @@ class AirOperator:
         return self._matrix(self.damping_local_Ns_m2, self.damping_weights, M1)
 
 
+_SINE_CACHE: OrderedDict[bytes, np.ndarray] = OrderedDict()
+_SINE_CACHE_SIZE = 16
+
+
+def sine_projection(mesh: Mesh, n_terms: int) -> np.ndarray:
+    """G[n, j] = int_0^L phi_j sin(n pi x / L) dx, (n_terms, n_dof), by Gauss quadrature per element.
+
+    It depends on the mesh only (a fit moving the tension or the damping keeps it): kept per mesh.
+    """
+    key = mesh.breakpoints_m.tobytes() + mesh.knots.tobytes() + n_terms.to_bytes(4, "little")
+    G = _SINE_CACHE.get(key)
+    if G is None:
+        gx, gw = np.polynomial.legendre.leggauss(_SINE_GAUSS)
+        a, b = mesh.breakpoints_m[:-1], mesh.breakpoints_m[1:]
+        half = 0.5 * (b - a)
+        x = ((0.5 * (a + b))[:, None] + half[:, None] * gx[None, :]).ravel()
+        w = (half[:, None] * gw[None, :]).ravel()
+        k = np.arange(1, n_terms + 1) * np.pi / mesh.length_m
+        G = np.asarray((basis_at(mesh, x).T @ (np.sin(np.outer(x, k)) * w[:, None])).T)
+        G.flags.writeable = False
+        _SINE_CACHE[key] = G
+        while len(_SINE_CACHE) > _SINE_CACHE_SIZE:
+            _SINE_CACHE.popitem(last=False)
+    else:
+        _SINE_CACHE.move_to_end(key)
+    return G
+
+
 def air_operator(design: StripDesign, mesh: Mesh, n_terms: int = AIR_SINE_TERMS) -> AirOperator | None:
     """The air on this mesh, or None in a vacuum (``design.air_density_kg_m3 == 0``)."""
     if design.air_density_kg_m3 == 0.0:
         return None
     L = design.length_m
-    gx, gw = np.polynomial.legendre.leggauss(_SINE_GAUSS)
-    a, b = mesh.breakpoints_m[:-1], mesh.breakpoints_m[1:]
-    half = 0.5 * (b - a)
-    x = ((0.5 * (a + b))[:, None] + half[:, None] * gx[None, :]).ravel()
-    w = (half[:, None] * gw[None, :]).ravel()
     k = np.arange(1, n_terms + 1) * np.pi / L
-    G = np.asarray((basis_at(mesh, x).T @ (np.sin(np.outer(x, k)) * w[:, None])).T)
+    G = sine_projection(mesh, n_terms)
     load = air_load(density_kg_m3=design.air_density_kg_m3, viscosity_Pa_s=design.air_viscosity_Pa_s,
                     width_m=design.width_m, mass_per_length_kg_m=design.mass_per_length_kg_m,
                     tension_N=design.tension_N, bending_stiffness_Nm2=design.bending_stiffness_Nm2,

@@ -16,9 +16,9 @@ piecewise linear (first-order hold) or constant (zero-order hold) between sample
 so the response to any sequence of blocks equals the response to the blocks joined, and a pause with
 the drive at 0 V is the exact free decay ``q <- exp(lam t) q`` for any duration. Three ways to advance:
 
-- :meth:`ModalPlant.advance` for a block of any length: the block's response from rest (the input
-  convolved with the impulse response, by FFT) plus the free decay of the state it started from
-  (superposition); both are sums over powers a_k^i, done in chunks as small matrix products;
+- :meth:`ModalPlant.advance` for a block of any length: the block's response from rest (each mode's
+  all-pole filter once, shared by every output point) plus the free decay of the state it started from
+  (superposition, a sum over powers a_k^i done in chunks as small matrix products);
 - :meth:`ModalPlant.step` for one sample (a closed loop: controller output in, response out);
 - :meth:`ModalPlant.advance_free` for a pause of any duration with the input held.
 
@@ -40,16 +40,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-import scipy.fft as sfft
+from labstand.model.timeresponse import combine_outputs, filter_bank, hold_coefficients, unit_states_at_end
 
-from labstand.model.timeresponse import hold_coefficients
-
-#: Blocks shorter than this are advanced sample by sample; longer ones by one FFT convolution.
+#: Blocks shorter than this are advanced sample by sample; longer ones through the modes' filter bank.
 _BLOCK_MIN_SAMPLES = 64
 #: Chunk length of the power sums (a^i for i < _CHUNK is the table kept in cache).
 _CHUNK = 256
-#: Long inputs whose forced response is kept (bursts replay one waveform).
-_FORCED_CACHE_SIZE = 4
+#: Long inputs whose forced response (filter bank: n_modes x n floats) is kept: a burst and its pre-roll.
+_FORCED_CACHE_SIZE = 2
 #: A free-decay term is dropped once it is below this fraction of the largest one at the block's start
 #: (eight orders below the quietest simulated noise floor).
 FREE_TOLERANCE = 1e-12
@@ -301,16 +299,23 @@ class ModalPlant:
             self.u_prev_V = float(u[-1])
         return PlantBlock(self, u, q_start, float(block_u_prev), key)
 
-    # -- long blocks: forced part by FFT convolution, free part from the power table -----------
-    def _forced_entry(self, key: bytes, u: np.ndarray) -> tuple[np.ndarray, dict]:
+    # -- long blocks: forced part from the modes' filter bank, free part from powers of a --------
+    def _forced_entry(self, key: bytes, u: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, dict]:
+        """(forced modal state at the block's end, filter bank, outputs per point) of input ``u``.
+
+        The filter bank is the point-independent part of the response from rest
+        (:func:`labstand.model.timeresponse.filter_bank`): every point of the same drive then costs three
+        small products. Kept for the last few inputs (bursts replay one waveform).
+        """
         entry = self._forced.get(key)
         if entry is None:
-            # forced state at the end: sum_m a^(n-1-m) gin (c1 u[m] + c0 u[m-1]), u[-1] = 0
-            rev = u[::-1]
-            whole = self._power_dot(rev)                 # sum_i a^i u[n-1-i]
-            shifted = self._power_dot(rev[1:])           # sum_i a^i u[n-2-i]
-            final = self.system.input_gains * (self.c1 * whole + self.c0 * shifted)
-            entry = (final, {})
+            if np.any(u):
+                bank = filter_bank(u, self.a, self.system.real_mode)
+                final = self.system.input_gains * unit_states_at_end(bank, self.a, self.c0, self.c1,
+                                                                     self.system.real_mode)
+            else:  # a pause at 0 V: no forced part at all
+                bank, final = None, np.zeros(self.system.n_modes, dtype=complex)
+            entry = (final, bank, {})
             self._forced[key] = entry
             while len(self._forced) > _FORCED_CACHE_SIZE:
                 self._forced.popitem(last=False)
@@ -322,26 +327,17 @@ class ModalPlant:
         return self._forced_entry(key, u)[0]
 
     def _forced_at(self, key: bytes, u: np.ndarray, rows: np.ndarray, response: str, wG: np.ndarray) -> np.ndarray:
-        """The block's response from rest at the points, u convolved with the impulse response (FFT).
-
-        h[i] = Re sum_k wG_k gin_k (c1_k a_k^i + c0_k a_k^(i-1)): two power sums. Cached per input and
-        point, since bursts replay one waveform.
-        """
-        outputs = self._forced_entry(key, u)[1]
+        """The block's response from rest at the points (cached per input and point)."""
+        _, bank, outputs = self._forced_entry(key, u)
         point_key = (rows.tobytes(), response)
         y = outputs.get(point_key)
         if y is None:
-            n = u.size
-            n_points = wG.shape[0]
-            gin = self.system.input_gains
-            R = self._power_sum(np.vstack([wG * (gin * self.c1), wG * (gin * self.c0)]), n)
-            h = R[:n_points].copy()
-            h[:, 1:] += R[n_points:, :-1]
-            nfft = sfft.next_fast_len(2 * n - 1, real=True)
-            spectrum = outputs.get(("spectrum", nfft))
-            if spectrum is None:  # the drive's spectrum, once per input
-                spectrum = outputs[("spectrum", nfft)] = sfft.rfft(u, nfft)
-            y = sfft.irfft(sfft.rfft(h, nfft, axis=1) * spectrum, nfft, axis=1)[:, :n]
+            if bank is None:
+                y = np.zeros((wG.shape[0], u.size))
+            else:
+                G = wG / self.system.weights          # combine_outputs applies the pair weights itself
+                y = combine_outputs(bank, G * self.system.input_gains, self.a, self.c0, self.c1,
+                                    self.system.real_mode)
             outputs[point_key] = y
         return y
 
@@ -378,17 +374,6 @@ class ModalPlant:
         B, C, inner, outer = self._chunk(n)
         W = coeff[:, :, None] * outer[None, :, :]                      # (p, modes, C)
         return (np.swapaxes(W, 1, 2) @ inner).real.reshape(coeff.shape[0], C * B)[:, :n]
-
-    def _power_dot(self, v: np.ndarray) -> np.ndarray:
-        """sum_i a_k^i v[i] for every mode (n_modes,) complex, v real (n,)."""
-        n = v.size
-        if n == 0:
-            return np.zeros(self.a.size, dtype=complex)
-        B, C, inner, outer = self._chunk(n)
-        V = np.zeros(C * B)
-        V[:n] = v
-        return np.einsum("kj,kj->k", outer, inner @ V.reshape(C, B).T)
-
 
 #: Powers below this are 0: they contribute nothing, and denormal floats (below 2e-308) make every
 #: product with them ~100x slower.

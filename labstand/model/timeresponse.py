@@ -10,9 +10,11 @@ staircase) c0 = (a-1)/lam, c1 = 0. Nothing is stepped explicitly, so stiff modes
 slow ones.
 
 Speed: an output Re(W q) of a complex mode and its conjugate is a real second-order filter
-(n0 + n1 z^-1 + n2 z^-2) / (1 - 2 Re(a) z^-1 + |a|^2 z^-2). Its all-pole part is shared by every
-output point, so each mode is filtered once and the points differ only in three numerator
-weights: one scipy lfilter per mode plus three small matrix products.
+(n0 + n1 z^-1 + n2 z^-2) / (1 - 2 Re(a) z^-1 + |a|^2 z^-2). Its all-pole part (:func:`filter_bank`) is
+shared by every output point, so each mode is filtered once and the points differ only in three
+numerator weights: one scipy lfilter per mode plus three small matrix products. The same bank gives the
+modal states at the end of the record (:func:`unit_states_at_end`), which is how
+:class:`labstand.model.plant.ModalPlant` carries a long block's state on.
 """
 
 from __future__ import annotations
@@ -55,21 +57,41 @@ def modal_response(drive: np.ndarray, lam: np.ndarray, real_mode: np.ndarray, ga
     -------
     (n_points, n_samples) real outputs at the sample instants.
     """
-    u = np.asarray(drive, dtype=float)
     a, c0, c1 = hold_coefficients(lam, dt_s, hold)
+    return combine_outputs(filter_bank(drive, a, real_mode), gains, a, c0, c1, real_mode)
+
+
+def filter_bank(drive: np.ndarray, a: np.ndarray, real_mode: np.ndarray) -> np.ndarray:
+    """Every mode's all-pole part applied to the input, from rest: (n_modes, n_samples) real.
+
+    ``S_k = u / ((1 - a_k z^-1)(1 - conj(a_k) z^-1))`` for a complex mode (its pair shares it), and
+    ``u / (1 - a_k z^-1)`` for a real one. It depends on the modes only, never on the output point, so
+    one bank serves every point (and gives the modal states at the end, :func:`unit_states_at_end`).
+    """
+    u = np.asarray(drive, dtype=float)
+    S = np.empty((a.size, u.size))
+    for k in range(a.size):
+        if real_mode[k]:
+            den = np.array([1.0, -a[k].real])
+        else:
+            den = np.array([1.0, -2.0 * a[k].real, abs(a[k]) ** 2])
+        S[k] = lfilter([1.0], den, u)
+    return S
+
+
+def combine_outputs(S: np.ndarray, gains: np.ndarray, a: np.ndarray, c0: np.ndarray, c1: np.ndarray,
+                    real_mode: np.ndarray) -> np.ndarray:
+    """Outputs Re sum_k w_k gains[p, k] q_k of unit-input modes from their filter bank ``S``.
+
+    An output Re(W q) of a complex mode and its conjugate is (n0 + n1 z^-1 + n2 z^-2) S: the points
+    differ only in three numerator weights, so every point costs three small matrix products.
+    """
     n0, n1 = gains * c1, gains * c0
     abar = a.conj()
     w = np.where(real_mode, 1.0, 2.0)
     r0 = w * n0.real
     r1 = np.where(real_mode, n1.real, w * (n1 - abar * n0).real)
     r2 = np.where(real_mode, 0.0, w * (-abar * n1).real)
-    S = np.empty((lam.size, u.size))
-    for k in range(lam.size):
-        if real_mode[k]:
-            den = np.array([1.0, -a[k].real])
-        else:
-            den = np.array([1.0, -2.0 * a[k].real, abs(a[k]) ** 2])
-        S[k] = lfilter([1.0], den, u)
     # one product on the contiguous filter bank, then the delayed numerator terms by shifting
     n_points = gains.shape[0]
     P = np.vstack([r0, r1, r2]) @ S
@@ -77,3 +99,16 @@ def modal_response(drive: np.ndarray, lam: np.ndarray, real_mode: np.ndarray, ga
     y[:, 1:] += P[n_points:2 * n_points, :-1]
     y[:, 2:] += P[2 * n_points:, :-2]
     return y
+
+
+def unit_states_at_end(S: np.ndarray, a: np.ndarray, c0: np.ndarray, c1: np.ndarray,
+                       real_mode: np.ndarray) -> np.ndarray:
+    """Unit-input modal states q_k at the last sample, from the filter bank: (n_modes,) complex.
+
+    q = (c1 + c0 z^-1) / (1 - a z^-1) u = (c1 + c0 z^-1)(1 - conj(a) z^-1) S for a complex mode and
+    (c1 + c0 z^-1) S for a real one: the last three samples of S give it exactly.
+    """
+    tail = np.concatenate([np.zeros((S.shape[0], 3)), S[:, -3:]], axis=1)[:, -3:]
+    s2, s1, s0 = tail[:, 0], tail[:, 1], tail[:, 2]
+    abar = np.where(real_mode, 0.0, a.conj())
+    return c1 * s0 + (c0 - abar * c1) * s1 - abar * c0 * s2

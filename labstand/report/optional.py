@@ -53,7 +53,9 @@ def identify(f_Hz: np.ndarray, H: np.ndarray, *, x_m: np.ndarray, coherence: np.
 
 
 def fit_block(archive_dir: Any, block: str) -> tuple[Any | None, str]:
-    """FE model updating of one block by :func:`labstand.fit.archive_fit.fit_archive` (load-cell tension prior).
+    """FE model updating of one block by :func:`labstand.fit.archive_fit.fit_archive` (load-cell tension prior),
+    on the complex-modal FRFs: with the air's dense operator the direct solve costs ~3x the time for
+    parameters that agree to 1e-5.
 
     Returns ``(ArchiveFit, '')`` or ``(None, reason)``.
     """
@@ -61,7 +63,7 @@ def fit_block(archive_dir: Any, block: str) -> tuple[Any | None, str]:
     if func is None:
         return None, f"model updating unavailable: {why}"
     try:
-        return func(archive_dir, block=block, tension_prior="loadcell"), ""
+        return func(archive_dir, block=block, tension_prior="loadcell", method="modal"), ""
     except (LabstandError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         log.warning("model updating of %s failed: %s", block, exc)
         return None, f"model updating of {block} failed ({type(exc).__name__}: {exc})"

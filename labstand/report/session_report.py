@@ -182,8 +182,10 @@ def _block_section(page: Page, archive: SessionArchive, block: str, out_dir: Pat
     for tag, wanted in picks:
         i = _pick_point(matrix, wanted)
         x = float(matrix.x_m[i])
+        # a figure's curve over every line of the record: the complex-modal FRF (within 3e-4 of the
+        # direct solve, which costs a banded solve per line: seconds over a 16 s record's 16k lines)
         H_model = scale.factor * model.frf(np.array([x]), matrix.f_Hz, drive=scale.drive,
-                                           amplifier_gain=scale.amplifier_gain)[0]
+                                           amplifier_gain=scale.amplifier_gain, method="modal")[0]
         curves = [(f"nominal FE model at T = {tension_N:.2f} N", H_model)]
         if fitted is not None:
             curves.append(("updated FE model (labstand.fit)", fitted[1](x)))
@@ -229,7 +231,7 @@ def _show_fit(page: Page, archive: SessionArchive, block: str, fit: Any,
     f_Hz = archive.frf_matrix(block).f_Hz
 
     def frf_at(x_m: float) -> np.ndarray:
-        return sign * fit.input_scale * updated.frf(np.array([x_m]), f_Hz, drive="pzt")[0]
+        return sign * fit.input_scale * updated.frf(np.array([x_m]), f_Hz, drive="pzt", method="modal")[0]
 
     return updated.modes(N_MODES).frequencies_Hz, frf_at
 
