@@ -69,7 +69,9 @@ def test_run_json_on_the_simulated_rig(tmp_path, capsys):
         assert set(p) >= {"x_m", "status", "min_coherence", "retries", "tension_N"}
         assert p["x_m"] == pytest.approx(x) and p["status"] in ("ok", "retried", "failed")
         assert 10.0 < p["tension_N"] < 10.6   # the simulated strip's true tension is 10.3 N
-    assert "point 4/4" in captured.err      # the progress line
+    assert "4/4 done: T10p50N point 4 (x = " in captured.err      # the progress line: 1-based, mm
+    assert [p["point"] for p in doc["points"]] == [1, 2, 3, 4]
+    assert all(p["gate_coherence"] is None or 0 <= p["gate_coherence"] <= 1 for p in doc["points"])
     archive = SessionArchive.open(out)
     assert archive.metadata.simulated and archive.metadata.seed == 11 and archive.is_complete()
     for i, p in enumerate(doc["points"]):     # the issue's keys carry the archived point's values
@@ -90,7 +92,15 @@ def test_run_json_on_the_simulated_rig(tmp_path, capsys):
     assert main(["reprocess", str(out), "--estimator", "H2", "--averages", "2", "--out",
                  str(tmp_path / "frf.csv")]) == 0
     header = (tmp_path / "frf.csv").read_text().splitlines()[0]
-    assert header.startswith("f_Hz,T10p50N_p000_H2_re,T10p50N_p000_H2_im,T10p50N_p000_coherence")
+    assert header.startswith("f_Hz,T10p50N_point_1_H2_re,T10p50N_point_1_H2_im,T10p50N_point_1_coherence")
+    # the CSV and the npz written by reprocess are FRF sources in their own right
+    from labstand.io.frf_source import read_frf_source
+
+    again = read_frf_source(frf_file)
+    assert again.kind == "npz" and again.sets[0].estimator == "H1"
+    assert np.allclose(again.sets[0].H[2, 0, 1:], stored.H1[1:], rtol=1e-12, atol=0)
+    assert again.sets[0].x_m == pytest.approx(load_session(session).plan.x_m)
+    assert read_frf_source(tmp_path / "frf.csv").sets[0].n_responses == 4
 
 
 @pytest.mark.skipif(not IMPACT.is_dir(), reason="real impact data not present")
@@ -127,6 +137,16 @@ def test_plan_option_prints_and_opens_nothing(tmp_path, capsys):
     assert "record 16 s" in text and "leakage: at 10.5 N the slowest in-band mode 1" in text
 
 
+def _kill_bench():
+    import importlib.util
+
+    if "kill_resume" not in sys.modules:   # registered first: its dataclasses look their module up
+        spec = importlib.util.spec_from_file_location("kill_resume", ROOT / "bench" / "kill_resume.py")
+        sys.modules["kill_resume"] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules["kill_resume"])
+    return sys.modules["kill_resume"]
+
+
 def _wait_for_points(events: Path, n: int, proc: subprocess.Popen, deadline_s: float = 60.0) -> int:
     """Block until the journal lists ``n`` finished points (bounded); returns how many it lists."""
     end = time.monotonic() + deadline_s
@@ -148,7 +168,15 @@ def test_kill_minus_9_mid_scan_then_resume(tmp_path):
     # enough points that the scan cannot end before the kill; the report step is not under test
     session = small_session(tmp_path, count=40, averages=3, record_s=2.0)
     out = tmp_path / "arch"
-    proc = subprocess.Popen([sys.executable, "-m", "labstand.cli", "run", str(session), "--out", str(out),
+    # first a kill the instant the archive folder appears (issue 11, finding 12: killed before session.json
+    # was written, the folder was a dead end); where it lands varies, every state must resume
+    # (bench/kill_resume.py does 30 kills at random instants)
+    bench = _kill_bench()
+    proc = bench.start(session, out)
+    bench.kill_when_folder_appears(proc, out)
+    proc.communicate(timeout=60)
+    assert proc.returncode == -signal.SIGKILL and bench.phase_of(out) != "before the archive folder"
+    proc = subprocess.Popen([sys.executable, "-m", "labstand.cli", "run", str(session), "--resume", str(out),
                              "--quiet", "--no-report"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         seen = _wait_for_points(out / "events.jsonl", 3, proc)
@@ -174,9 +202,9 @@ def test_kill_minus_9_mid_scan_then_resume(tmp_path):
         assert np.array_equal(archive.point("T10p50N", i).frf.H1, H1, equal_nan=True)
     events = archive.events()
     resume = [e for e in events if e["kind"] == "resume"]
-    assert len(resume) == 1 and resume[0]["previous_status"] == "unfinished"
+    assert resume[-1]["previous_status"] == "unfinished"
     killed = [e for e in events if e["kind"] == "interruption"]
-    assert [e["cause"] for e in killed] == ["killed"]
+    assert [e["cause"] for e in killed][-1] == "killed"
     starts = [e for e in events if e["kind"] == "block_start"]
     assert starts[-1]["first_point"] == len(done) and starts[-1]["resumed"] is True
 
@@ -273,3 +301,97 @@ def test_same_session_and_seed_give_bit_identical_archives(tmp_path):
     va = a.points(block)[0].attempts[0].bursts.velocity_m_s
     vc = third.points(block)[0].attempts[0].bursts.velocity_m_s
     assert va.shape == vc.shape and not np.array_equal(va, vc)
+
+
+# --- issue 11, finding 13: every stop signal is Ctrl-C; nothing cuts the safe state, the journal or the hint
+
+
+def _run_then_signal(tmp_path: Path, send) -> tuple[subprocess.Popen, str, Path]:
+    session = small_session(tmp_path, count=40, averages=2, record_s=1.0)
+    out = tmp_path / "arch"
+    proc = subprocess.Popen([sys.executable, "-m", "labstand.cli", "run", str(session), "--out", str(out), "-v",
+                             "--no-report"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for_points(out / "events.jsonl", 1, proc)
+        send(proc)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return proc, err, out
+
+
+@needs_sim
+@pytest.mark.skipif(os.name != "posix", reason="POSIX signals")
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGHUP"])
+def test_sigterm_and_sighup_stop_like_ctrl_c(tmp_path, name):
+    proc, err, out = _run_then_signal(tmp_path, lambda p: p.send_signal(getattr(signal, name)))
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    # safe state first (logged at INFO), then the journal, then the hint
+    assert "INFO labstand.rig.rig: safe state: drive at 0 V" in err
+    assert f"interrupted by {name}" in err and f"continue with: labstand run --resume {out}" in err
+    archive = SessionArchive.open(out)
+    assert archive.status == "interrupted"
+    assert [e["cause"] for e in archive.events() if e["kind"] == "interruption"] == [name.lower()]
+
+
+@needs_sim
+@pytest.mark.skipif(os.name != "posix", reason="SIGINT")
+def test_ctrl_c_twice_within_a_millisecond_keeps_the_journal_and_the_resume_hint(tmp_path):
+    def twice(p: subprocess.Popen) -> None:
+        p.send_signal(signal.SIGINT)
+        time.sleep(0.001)
+        p.send_signal(signal.SIGINT)
+        time.sleep(0.001)
+        p.send_signal(signal.SIGINT)      # a third press while the drive is made safe changes nothing
+
+    proc, err, out = _run_then_signal(tmp_path, twice)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and f"continue with: labstand run --resume {out}" in err
+    archive = SessionArchive.open(out)
+    assert archive.status == "interrupted"
+    assert [e["cause"] for e in archive.events() if e["kind"] == "interruption"] == ["ctrl-c"]
+
+
+@needs_sim
+def test_ctrl_c_during_the_report_ends_cleanly(tmp_path, capsys, monkeypatch):
+    import labstand.report as report
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report, "build_report", interrupted)
+    session = small_session(tmp_path, count=1, averages=1, record_s=0.5)
+    out = tmp_path / "arch"
+    assert main(["run", str(session), "--out", str(out), "--quiet"]) == 130
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert f"interrupted while writing the report; the measurement is complete in {out}" in err
+    assert f"labstand report {out}" in err
+    assert SessionArchive.open(out).status == "complete"
+
+
+@needs_sim
+def test_dry_run_to_xarray_and_reprocess_in_the_gate_band(tmp_path, capsys):
+    """The dry run in xarray selects by x and f; `reprocess --estimator H2` defaults to the gate band within the
+    anti-alias low-pass and finds modes 1-3 (it used to list hundreds of peaks above 350 Hz and miss them)."""
+    out = tmp_path / "dry"
+    assert main(["run", str(ROOT / "sessions" / "dry_run.toml"), "--out", str(out), "--no-report", "--quiet"]) == 0
+    capsys.readouterr()
+    ds = SessionArchive.open(out).to_xarray()
+    near = ds.H1.sel(block="T10p50N").sel(x_m=0.084, f_Hz=72.3, method="nearest")
+    # the dry run's 16 s records (leakage-free for mode 1 in air) have 1/16 Hz lines
+    assert float(near.x_m) == pytest.approx(0.083, abs=1e-3) and float(near.f_Hz) == pytest.approx(72.3125)
+    # point 4 (41.5 mm, on the patch), 1-based: its coherence retry raised the drive and passed
+    assert ds.status.sel(block="T10p50N", point=4).item() == "retried"
+    assert main(["reprocess", str(out), "--estimator", "H2", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["band_Hz"] == [50.0, 320.0]
+    good = [f for f in doc["frfs"] if f["status"] != "failed"]
+    for frf in good:
+        peaks = [p["f_Hz"] for p in frf["peaks"]]
+        assert all(50.0 <= p <= 320.0 for p in peaks)
+    found = {round(p["f_Hz"]) for f in good for p in f["peaks"] if p["coherence"] > 0.9}
+    # modes 1 and 2 of the simulated strip in air (the nominal model at 10.5 N: 71.96 and 210.42 Hz)
+    assert {72, 210} <= {f + d for f in found for d in (-1, 0, 1)}

@@ -26,7 +26,8 @@ def test_periodic_waveform_starts_and_ends_at_0V_and_repeats_exactly(kind):
     periods = kept_periods(u, N, 1, 4)          # after the ramp-in of the first period
     np.testing.assert_allclose(periods, periods[:1].repeat(4, axis=0), atol=1e-12)
     # the budget accepts it as it does the burst chirp: 25 V at the bimorph, 0 V at both ends
-    report = VoltageBudget(gain=50.0, amplifier_output_limit_V=750.0, rated_voltage_V=60.0).check(u, FS)
+    report = VoltageBudget(gain=50.0, amplifier_output_limit_V=750.0, rated_voltage_V=60.0,
+                           input_limit_V=15.0, capacitance_F=1e-6, current_limit_A=0.05).check(u, FS)
     assert report.peak_output_V == pytest.approx(25.0)
 
 

@@ -15,13 +15,15 @@ Tracebacks are shown only with ``-vv``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import logging
 import os
+import signal
 import sys
 import traceback
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 from labstand import __version__
 from labstand.cli.common import (EXIT_BROKEN_PIPE, EXIT_ERROR, EXIT_INTERRUPTED, EXIT_USAGE, Parser, UsageError,
@@ -36,8 +38,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("labstand.cli.run", "run a session file: scan every point, H1 at each, archive every sample"),
     "reprocess": ("labstand.cli.run", "recompute FRFs from an archive's raw bursts or from external time data"),
     "export": ("labstand.cli.archive", "export a session archive's FRFs to UFF 58 (with geometry) or CSV"),
-    "fit": ("labstand.cli.fit", "fit the FE model to an archive's FRFs or to a natural-frequency table"),
-    "report": ("labstand.cli.report", "write the HTML report of a session archive"),
+    "identify": ("labstand.cli.identify", "modal parameters of an archive, UFF/CSV/npz FRFs or time data"),
+    "fit": ("labstand.cli.fit", "fit the FE model to FRFs (archive, UFF, CSV, npz) or to a frequency table"),
+    "report": ("labstand.cli.report", "write the HTML report of an archive, external FRFs or time data"),
     "lqr": ("labstand.cli.control", "LQR design for the bimorph, closed-loop simulation, LQG, sensors"),
     "model": ("labstand.cli.model", "natural frequencies and damping of the strip model"),
     "table2": ("labstand.cli.model", "reproduce the paper's Table 2"),
@@ -121,6 +124,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE
+    with _stop_signals_interrupt():
+        return _run(args)
+
+
+@contextlib.contextmanager
+def _stop_signals_interrupt() -> Iterator[None]:
+    """SIGTERM and SIGHUP end any command like Ctrl-C: exit 130 and one line, never a traceback or a
+    silent death. A scan installs its own handlers on top (drive to 0 V first, journal, resume hint)."""
+    def stop(signum, frame):  # noqa: ARG001 - the signal module's handler signature
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    signals = [getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n)]
+    try:
+        previous = {sig: signal.signal(sig, stop) for sig in signals}
+    except ValueError:  # not the main thread: signals stay as they are
+        previous = {}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         code = int(args.func(args) or 0)
         sys.stdout.flush()              # a closed pipe shows here, inside the handler, not at exit

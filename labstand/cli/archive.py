@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from labstand.cli.common import ARCHIVE_WHAT, add_band_option, add_command, check_band, checked_path, emit_json
 
@@ -26,7 +27,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="export only this block (e.g. T10p50N); repeatable; default all with points")
     parser.add_argument("--include-failed", action="store_true", help="also export points whose status is failed")
     add_band_option(parser, "keep only frequency lines in this band [Hz]")
-    parser.add_argument("--binary", action="store_true", help="UFF: write binary 58b records")
+    records = parser.add_mutually_exclusive_group()
+    records.add_argument("--binary", dest="binary", action="store_true", default=True,
+                         help="UFF: binary 58b records, every double exact (the default)")
+    records.add_argument("--ascii", dest="binary", action="store_false",
+                         help="UFF: ASCII 58 records (12 significant digits, ~5e-12 relative)")
     parser.add_argument("--no-coherence", action="store_true", help="UFF: do not write coherence functions")
     parser.add_argument("--form", choices=CSV_FORMS, default="reim",
                         help="CSV: real/imaginary (reim, default) or magnitude/phase (magphase)")
@@ -51,9 +56,14 @@ def run_export(args: argparse.Namespace) -> int:
     else:
         files = export_csv(archive, args.csv, estimator=args.estimator, form=args.form, blocks=args.block,
                            include_failed=args.include_failed, band_Hz=band)
+    skipped = [d.as_dict() for d in archive.damaged_points()]
     if args.json:
-        emit_json(args, {"archive": str(archive.directory), "files": [str(f) for f in files]})
+        emit_json(args, {"archive": str(archive.directory), "files": [str(f) for f in files],
+                         "skipped_points": skipped})
     else:
         for path in files:
             print(path)
+    for d in skipped:
+        print(f"labstand export: skipped damaged point {d['point']} of {d['block']} ({d['file']}): {d['reason']}",
+              file=sys.stderr)
     return 0

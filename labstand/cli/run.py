@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
-from typing import Any
 
-from labstand.cli.common import (add_band_option, add_command, check_band, checked_path, emit_json, positive_int)
+from labstand.cli.common import (add_band_option, add_command, add_visa_library_option, check_band, checked_path,
+                                 emit_json, positive_int)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -27,27 +26,77 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--plan", action="store_true", help="print the plan and exit (nothing is opened)")
     run.add_argument("--no-report", action="store_true",
                      help="do not build the session report (ARCHIVE/report/index.html) afterwards")
+    run.add_argument("--live", action="store_true",
+                     help="keep ARCHIVE/live/index.html up to date during the scan (open it in a browser: it "
+                          "reloads itself); drawn by a worker process, off the measurement path")
+    run.add_argument("--live-serve", metavar="PORT", nargs="?", const=0, type=_port,
+                     help="also serve the live page on http://127.0.0.1:PORT (loopback only; default any free "
+                          "port); implies --live")
+    add_visa_library_option(run)
     run.set_defaults(func=run_command)
 
     rep = add_command(
         subparsers, "reprocess", help="recompute FRFs from an archive's raw bursts or from external time data",
         description="H1/H2/coherence from a session archive (every finished point's selected attempt) or from "
-                    "time data: .npy (row 0 time, row 1 drive, then responses), .csv, UFF 58 (.uff/.unv).")
+                    "time data: .npy (row 0 time, row 1 drive, then responses), .csv, UFF 58 (.uff/.unv). A file of "
+                    "FRFs (UFF 58 type 4, CSV, npz) is read as it is and its peaks listed.")
     rep.add_argument("source", metavar="SOURCE", help="archive directory, .npy/.csv file or directory, .uff file")
     rep.add_argument("--estimator", choices=("H1", "H2"), default="H1")
-    rep.add_argument("--window", default="rectangular",
-                     help="rectangular (default), hann, exponential:<end>, force:<fraction>, or 'force:0.05,"
-                          "exponential:0.1'")
+    rep.add_argument("--window", default=None,
+                     help="rectangular (default for bursts and records), hann (default for one continuous record "
+                          "cut into Welch segments), exponential:<end>, force:<fraction>, or 'force:0.05,exponential:0.1'")
     rep.add_argument("--averages", type=positive_int, metavar="N", help="use the first N bursts/records (default all)")
     rep.add_argument("--drive-channel", type=int, metavar="I", help="response channel to use as the drive (UFF)")
-    rep.add_argument("--nperseg", type=positive_int, metavar="N", help="Welch segment length for continuous records")
+    rep.add_argument("--nperseg", type=positive_int, metavar="N",
+                     help="Welch segment length (default for one continuous record: ~1/8 of it, 50 %% overlap)")
     rep.add_argument("--block", action="append", metavar="NAME", help="archive block(s) to use (default all)")
-    add_band_option(rep, "band for the peaks and the coherence summary [Hz] (default the whole axis)")
+    add_band_option(rep, "band for the peaks and the coherence summary [Hz] (default: archives the session's gate "
+                         "band within the anti-alias low-pass, else the whole axis)")
     rep.add_argument("--prominence-dB", type=float, default=6.0, help="peak prominence (default 6 dB)")
     rep.add_argument("--min-rel-level-dB", type=float, default=-20.0,
                      help="ignore peaks more than this many dB below the highest (default -20)")
     rep.add_argument("--out", metavar="FILE", help="write the FRFs to FILE (.npz or .csv)")
     rep.set_defaults(func=reprocess_command)
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r} (0 .. 65535)") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"port {port} out of range (0 .. 65535)")
+    return port
+
+
+class _LiveRun:
+    """--live / --live-serve around a run: the port is bound and the page's worker started before the
+    rig opens (a busy port stops the run before anything moves; the worker's imports overlap the
+    run's); the server serves the archive once it exists; both end with the command."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        from labstand.live import LivePage, serve_live
+
+        self.server = None if args.live_serve is None else serve_live(None, args.live_serve)
+        self.page = LivePage(report_after=not args.no_report)
+
+    def on_start(self, doc: dict[str, Any]) -> None:
+        print(f"live view: {self.page.path.resolve().as_uri()}", file=sys.stderr)
+        if self.server is not None:
+            self.server.serve(doc["archive"])
+            print(f"live view served at {self.server.url} (this machine only)", file=sys.stderr)
+
+    def close(self, report: Path | None) -> Path | None:
+        from labstand.live import LiveViewError
+
+        try:
+            return self.page.close(report=report)
+        except LiveViewError as exc:  # the measurement is safe on disk: say it, do not fail the run
+            print(f"labstand run: the live page was not finished ({exc})", file=sys.stderr)
+            return self.page.path
+        finally:
+            if self.server is not None:
+                self.server.close()
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -69,33 +118,59 @@ def run_command(args: argparse.Namespace) -> int:
     if args.plan:
         if session is None:
             raise ConfigError("--plan needs a SESSION file", key="--plan")
+        if session.control is not None:
+            print(session.control.describe())
+            return 0
         from labstand.scan.leakage import leakage_summary
 
         print(session.plan.describe())
         for line in leakage_summary(session.plan):
             print(line)
         return 0
+    from labstand.scan.interrupt import ignore_stop_signals
+
+    live = _LiveRun(args) if args.live or args.live_serve is not None else None
+    subscribers = [] if live is None else [live.page, live]
     try:
         result = run_session(session, out=args.out, resume=args.resume, assume_tension=args.assume_tension,
-                             progress=not args.quiet)
+                             progress=not args.quiet, subscribers=subscribers,
+                             allowed_visa_libraries=args.allow_visa_library)
     except KeyboardInterrupt as exc:
-        print("labstand run: interrupted; the drive is at 0 V and the finished points are archived"
-              + _resume_hint(exc), file=sys.stderr)
+        ignore_stop_signals()  # a further Ctrl-C must not cut the resume hint short
+        if live is not None:
+            live.close(None)
+        what = getattr(exc, "signal_name", "SIGINT")
+        print(f"labstand run: interrupted{'' if what == 'SIGINT' else f' by {what}'}; the drive is at 0 V and "
+              f"the finished points are archived" + _resume_hint(exc), file=sys.stderr)
         return 130
-    except LabstandError as exc:
+    except BaseException as exc:
+        if live is not None:
+            live.close(None)
         hint = _resume_hint(exc)
-        if hint:
+        if hint and isinstance(exc, LabstandError):
             print(f"labstand run: stopped, the drive is at 0 V{hint}", file=sys.stderr)
         raise
-    report = None if args.no_report else _build_report(result.archive)
+    try:
+        report = None if args.no_report else _build_report(result.archive)
+    except KeyboardInterrupt:
+        ignore_stop_signals()
+        if live is not None:
+            live.close(None)
+        print(f"labstand run: interrupted while writing the report; the measurement is complete in "
+              f"{result.archive}; write the report with: labstand report {result.archive}", file=sys.stderr)
+        return 130
+    live_page = None if live is None else live.close(report)
     if args.json:
         out = result.as_json()
         out["report"] = None if report is None else str(report)
+        out["live"] = None if live_page is None else str(live_page)
         emit_json(args, out)
     else:
         print(result.summary())
         if report is not None:
             print(f"report: {report}")
+        if live_page is not None:
+            print(f"live page: {live_page}")
     return 0
 
 
@@ -116,52 +191,37 @@ def _build_report(archive_dir) -> Path | None:
 
 
 def _resume_hint(exc: BaseException) -> str:
-    directory = getattr(exc, "archive_dir", None)
-    return f"; continue with: labstand run --resume {directory}" if directory is not None else ""
-
-
-def _finite(value: float) -> float | None:
-    return float(value) if math.isfinite(value) else None
+    command = getattr(exc, "resume_command", None)
+    return f"; continue with: {command}" if command else ""
 
 
 def reprocess_command(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from labstand.scan.reprocess import peaks_of, reprocess, write_frfs
+    from labstand.scan.reprocess import reprocess_source
 
     checked_path(args.source, key="SOURCE")
     if args.out:
         checked_path(args.out, key="--out", must_exist=False, kind="file")
-    band = check_band(args.band)
-    kind, frfs = reprocess(args.source, estimator=args.estimator, window=args.window, averages=args.averages,
-                           drive_channel=args.drive_channel, nperseg=args.nperseg,
-                           blocks=tuple(args.block) if args.block else None)
-    written = write_frfs(args.out, frfs) if args.out else None
-    rows: list[dict[str, Any]] = []
-    for frf in frfs:
-        est = frf.estimate
-        f, c = est.f_Hz, est.coherence[0]
-        sel = np.ones_like(f, dtype=bool) if band is None else (f >= band[0]) & (f <= band[1])
-        sel &= np.isfinite(est.H[0])
-        peaks = peaks_of(frf, band_Hz=band, prominence_dB=args.prominence_dB,
-                         min_rel_level_dB=args.min_rel_level_dB)
-        rows.append({"label": frf.label, "block": frf.block, "point_index": frf.point_index, "x_m": frf.x_m,
-                     "status": frf.status, "n_averages": est.n_averages, "df_Hz": est.df_Hz,
-                     "min_coherence": _finite(float(np.min(c[sel]))) if np.any(sel) else None,
-                     "peaks": [{"f_Hz": p.f_Hz, "magnitude": p.magnitude, "coherence": p.coherence,
-                                "prominence_dB": p.prominence_dB} for p in peaks]})
+    result = reprocess_source(args.source, estimator=args.estimator, window=args.window, averages=args.averages,
+                              drive_channel=args.drive_channel, nperseg=args.nperseg,
+                              blocks=tuple(args.block) if args.block else None, band_Hz=check_band(args.band),
+                              prominence_dB=args.prominence_dB, min_rel_level_dB=args.min_rel_level_dB, out=args.out)
     if args.json:
-        emit_json(args, {"source": str(args.source), "kind": kind, "estimator": args.estimator,
-                         "window": frfs[0].estimate.window.text, "out": str(written) if written else None,
-                         "frfs": rows})
-    else:
-        print(f"{args.source} ({kind}): {len(frfs)} FRF(s), {args.estimator}, window "
-              f"{frfs[0].estimate.window.text}, {frfs[0].estimate.df_Hz:g} Hz lines")
-        for row in rows:
-            peaks = ", ".join(f"{p['f_Hz']:g} Hz (coh {p['coherence']:.3f})" for p in row["peaks"]) or "none"
-            print(f"  {row['label']}: {row['n_averages']} averages, min coherence "
-                  f"{row['min_coherence'] if row['min_coherence'] is None else round(row['min_coherence'], 4)}; "
-                  f"peaks: {peaks}")
-        if written:
-            print(f"wrote {written}")
+        emit_json(args, result.as_dict())
+        return 0
+    band = result.band_Hz
+    print(f"{args.source} ({result.kind}): {len(result.rows)} FRF(s), {result.estimator or 'estimator not stated'}"
+          + (f", window {result.window}" if result.window else "") + f", {result.df_Hz:g} Hz lines"
+          + (f"; peaks in {band[0]:g}-{band[1]:g} Hz" if band else ""))
+    for note in result.notes:
+        print(f"  {note}")
+    for row in result.rows:
+        peaks = ", ".join(f"{p['f_Hz']:g} Hz" + ("" if p["coherence"] is None else f" (coh {p['coherence']:.3f})")
+                          for p in row["peaks"]) or "none"
+        where = "" if row["x_mm"] is None else f" x = {row['x_mm']:.1f} mm"
+        coh = row["coherence_note"] or ("min coherence —" if row["min_coherence"] is None else
+                                        f"min coherence {row['min_coherence']:.4f}")
+        averages = "" if row["n_averages"] is None else f"{row['n_averages']} averages, "
+        print(f"  {row['label']}{where}: {averages}{coh}; peaks: {peaks}")
+    if result.out:
+        print(f"wrote {result.out}")
     return 0

@@ -31,7 +31,7 @@ import numpy as np
 
 from labstand.archive.records import Attempt, BurstData, FrfData, PointRecord, utc_now
 from labstand.errors import InstrumentError, SafetyLimitError
-from labstand.hal.records import BurstRecord
+from labstand.hal.records import BurstRecord, finite_reading
 from labstand.scan.capabilities import SettleClock
 from labstand.scan.interrupt import checkpoint
 from labstand.scan.plan import ScanPlan
@@ -100,6 +100,14 @@ def _velocity_usage(record: BurstRecord) -> float:
     return float(np.max(np.abs(channel.samples))) / full if full > 0 else 0.0
 
 
+def _range(value: Any) -> float:
+    return finite_reading(value, role="vibrometer", quantity="velocity range", positive=True)
+
+
+def _tension(rig: Any) -> float:
+    return finite_reading(rig.load_cell.read_tension_N(), role="load_cell", quantity="tension reading")
+
+
 def auto_range(rig: Any, plan: ScanPlan) -> tuple[float, int]:
     """Pick the vibrometer range for this point from trial bursts.
 
@@ -108,8 +116,9 @@ def auto_range(rig: Any, plan: ScanPlan) -> tuple[float, int]:
     finer range would keep it under 50 %. Returns (sensitivity m/s per V in use, trial bursts fired).
     """
     vib = rig.vibrometer
-    ranges = sorted(float(r) for r in vib.available_ranges())
-    current = float(vib.get_range())
+    ranges = sorted(finite_reading(r, role="vibrometer", quantity="available range", positive=True)
+                    for r in vib.available_ranges())
+    current = _range(vib.get_range())
     went_coarser = False
     bursts = 0
     for _ in range(2 * len(ranges) + 1):
@@ -121,7 +130,7 @@ def auto_range(rig: Any, plan: ScanPlan) -> tuple[float, int]:
             if not coarser:
                 log.warning("vibrometer over-range at its coarsest range %g m/s/V", current)
                 return current, bursts
-            current = float(vib.set_range(coarser[0]))
+            current = _range(vib.set_range(coarser[0]))
             went_coarser = True
             log.info("over-range: vibrometer to %g m/s/V", current)
             continue
@@ -129,7 +138,7 @@ def auto_range(rig: Any, plan: ScanPlan) -> tuple[float, int]:
         if not went_coarser and usage < _DOWNRANGE_BELOW:
             finer = [r for r in ranges if r < current * (1 - 1e-9) and usage * current / r <= _DOWNRANGE_HEADROOM]
             if finer:
-                current = float(vib.set_range(min(finer)))
+                current = _range(vib.set_range(min(finer)))
                 log.info("signal uses %.1f%% of the input: vibrometer to %g m/s/V", 100 * usage, current)
                 went_coarser = True  # one step down at most, then only up: no hunting
                 continue
@@ -169,6 +178,16 @@ def acquire_bursts(rig: Any, plan: ScanPlan, command_V: np.ndarray, sensitivity_
                     monitor_gain_estimate=float(np.median(gains)))
 
 
+def conditioning_low_pass(rig: Any, channel: str) -> LowPassSpec | None:
+    """The analog low-pass the rig file's ``[conditioning]`` puts on ``channel``, or None."""
+    config = getattr(rig, "config", None)
+    conditioning = getattr(config, "conditioning", None)
+    if not conditioning or channel not in conditioning["channels"]:
+        return None
+    return LowPassSpec(cutoff_Hz=float(conditioning["low_pass_cutoff_Hz"]),
+                       order=int(conditioning["low_pass_order"]), kind=str(conditioning["low_pass_kind"]))
+
+
 def monitor_conditioning(rig: Any, fs_Hz: float) -> Callable[[np.ndarray], np.ndarray]:
     """What the monitor's analog path does to gain x input before the DAQ samples it.
 
@@ -176,12 +195,9 @@ def monitor_conditioning(rig: Any, fs_Hz: float) -> Callable[[np.ndarray], np.nd
     rig file's ``[conditioning]``). The read-back check must compare it with gain x input through that
     filter, or the filter's phase alone fails every burst. Identity when the monitor is unfiltered.
     """
-    config = getattr(rig, "config", None)
-    conditioning = getattr(config, "conditioning", None)
-    if not conditioning or "drive_monitor" not in conditioning["channels"]:
+    spec = conditioning_low_pass(rig, "drive_monitor")
+    if spec is None:
         return lambda u: u
-    spec = LowPassSpec(cutoff_Hz=float(conditioning["low_pass_cutoff_Hz"]),
-                       order=int(conditioning["low_pass_order"]), kind=str(conditioning["low_pass_kind"]))
     return discretise_low_pass(spec, float(fs_Hz)).apply
 
 
@@ -322,9 +338,9 @@ def measure_attempt(rig: Any, plan: ScanPlan, tension_nominal_N: float, command_
     """
     started = utc_now()
     n_avg = plan.acquisition.averages if averages is None else int(averages)
-    tension_before = float(rig.load_cell.read_tension_N())
+    tension_before = _tension(rig)
     bursts = acquire_bursts(rig, plan, command_V, sensitivity_m_s_per_V, n_avg)
-    tension_after = float(rig.load_cell.read_tension_N())
+    tension_after = _tension(rig)
     scale = monitor_to_input_scale(rig)
     est = estimate_frf(frf_records(plan, bursts.drive_monitor_V * scale), frf_records(plan, bursts.velocity_m_s),
                        plan.acquisition.fs_Hz, window=plan.acquisition.window, drive_unit="V",
