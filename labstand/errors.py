@@ -28,6 +28,7 @@ class ConfigError(LabstandError, ValueError):
             text += f"; allowed: {allowed}"
         super().__init__(text)
         self.file, self.key, self.value, self.allowed = file, key, value, allowed
+        self.reason = message  # what is wrong, without where (for an error that wraps this one)
 
 
 class SafetyLimitError(LabstandError):

@@ -40,11 +40,11 @@ def _by_type(sets, kind):
 def test_uff_round_trip(archive, tmp_path, binary):
     path = export_uff(archive, tmp_path / "frf.uff", binary=binary)
     sets = pyuff.UFF(str(path)).read_sets()
-    assert [s["type"] for s in sets[:3]] == [164, 15, 82]
+    assert [s["type"] for s in sets[:3]] == [164, 2411, 82]
 
-    nodes = _by_type(sets, 15)[0]
+    nodes = _by_type(sets, 2411)[0]
     np.testing.assert_array_equal(nodes["node_nums"], [1, 2, 3, 4])
-    np.testing.assert_allclose(nodes["x"], archive.plan.x_m, rtol=1e-5)  # E13.5 coordinates
+    np.testing.assert_array_equal(nodes["x"], archive.plan.x_m)  # 2411: double precision
     np.testing.assert_array_equal(nodes["y"], 0.0)
     np.testing.assert_array_equal(_by_type(sets, 82)[0]["nodes"], [1, 2, 3, 4])
 
@@ -150,17 +150,18 @@ def test_csv_export(archive, tmp_path, form):
     point = make_point(2, status="retried")
     np.testing.assert_array_equal(values[:, 0], point.frf.f_Hz)
     if form == "reim":
-        col = header.index("p002_H1_re_m_per_s_per_V")
+        col = header.index("point_3_H1_re_m_per_s_per_V")
         np.testing.assert_array_equal(values[:, col] + 1j * values[:, col + 1], point.frf.H1)
     else:
-        col = header.index("p002_H1_mag_m_per_s_per_V")
+        col = header.index("point_3_H1_mag_m_per_s_per_V")
         np.testing.assert_allclose(values[:, col] * np.exp(1j * values[:, col + 1]), point.frf.H1, rtol=1e-14)
-    np.testing.assert_array_equal(values[:, header.index("p002_coherence")], point.frf.coherence)
-    assert "p001_coherence" not in header  # failed point left out of the FRF table
+    np.testing.assert_array_equal(values[:, header.index("point_3_coherence")], point.frf.coherence)
+    assert "point_2_coherence" not in header  # failed point left out of the FRF table (1-based: point 2)
     with open(files[-1], newline="") as fh:
         table = list(csv.DictReader(fh))
-    assert [(r["block"], r["point_index"], r["status"]) for r in table] == [
-        ("T10p50N", "0", "ok"), ("T10p50N", "1", "failed"), ("T10p50N", "2", "retried"), ("T6p90N", "3", "ok")]
+    assert [(r["block"], r["point"], r["point_index"], r["status"]) for r in table] == [
+        ("T10p50N", "1", "0", "ok"), ("T10p50N", "2", "1", "failed"), ("T10p50N", "3", "2", "retried"),
+        ("T6p90N", "4", "3", "ok")]
     assert float(table[2]["tension_after_N"]) == point.tension_after_N
     assert table[2]["retries"] == "1"
 

@@ -59,12 +59,14 @@ def test_reprocess_of_an_archive_shows_progress_unless_quiet(tmp_path, monkeypat
     capsys.readouterr()
 
 
-@pytest.mark.parametrize("argv, key", [(["report", "{npz}"], "ARCHIVE"),
-                                       (["export", "{archive}", "--uff", "/nonexist/dir/x.uff"], "--uff")])
-def test_bad_paths_are_one_line_errors(tmp_path, capsys, argv, key):
+@pytest.mark.parametrize("argv, expected", [
+    (["report", "{npz}"], "{npz}: expected a numpy .npz archive"),        # a broken FRF file, named
+    (["export", "{archive}", "--uff", "/nonexist/dir/x.uff"], "key '--uff'"),
+])
+def test_bad_paths_are_one_line_errors(tmp_path, capsys, argv, expected):
     npz = tmp_path / "frf.npz"
     npz.write_bytes(b"PK")
     (tmp_path / "arch").mkdir()
     assert main([a.format(npz=npz, archive=tmp_path / "arch") for a in argv]) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and f"key '{key}'" in err[0] and "Traceback" not in err[0]
+    assert len(err) == 1 and expected.format(npz=npz) in err[0] and "Traceback" not in err[0]

@@ -3,8 +3,8 @@
 UFF layout written by :func:`export_uff`
 ----------------------------------------
 - dataset 164: units, SI (metre, newton, kelvin).
-- dataset 15: one node per planned scan point, node number ``point_index + 1``, at ``(x_m, 0, 0)`` [m]
-  (x along the strip from the left grip, on the centerline).
+- dataset 2411: one node per planned scan point, node number ``point_index + 1``, at ``(x_m, 0, 0)`` [m]
+  (x along the strip from the left grip, on the centerline), in double precision.
 - dataset 82: one trace line through the nodes in order ("strip centerline").
 - dataset 58 per exported point and block: function type 4 (FRF), response node ``point_index + 1``
   direction +Z (3), reference node ``reference_node`` (default 1000, the PZT drive, which has no
@@ -17,13 +17,17 @@ UFF layout written by :func:`export_uff`
   because pyuff would silently write it as 0.
 
 UFF's ``abscissa_min``/``abscissa_inc`` fields are E13.5: the frequency axis survives to ~6 significant
-digits; the ordinates to 12 digits in ASCII or exactly with ``binary=True`` (58b).
+digits; the ordinates exactly in binary 58b (the default), to 12 significant digits with ``binary=False``
+(ASCII 58: ~5e-12 relative).
 
 CSV layout written by :func:`export_csv`
 ----------------------------------------
-- ``frf_<block>.csv``: ``f_Hz`` then per point ``p<iii>_<H>_re_m_per_s_per_V``, ``p<iii>_<H>_im_m_per_s_per_V``
-  (or ``_mag_m_per_s_per_V`` / ``_phase_rad``) and ``p<iii>_coherence``; floats in shortest round-trip form.
-- ``points.csv``: one row per finished point of every exported block (status, retries, x, tensions …).
+- ``frf_<block>.csv``: ``f_Hz`` then per point ``point_<n>_<H>_re_m_per_s_per_V``,
+  ``point_<n>_<H>_im_m_per_s_per_V`` (or ``_mag_m_per_s_per_V`` / ``_phase_rad``) and ``point_<n>_coherence``,
+  ``n`` the 1-based point number (the labels of the archive's FRF sets, ``point 8``); floats in shortest
+  round-trip form.
+- ``points.csv``: one row per finished point of every exported block (1-based ``point`` beside the archive's
+  0-based ``point_index``, status, retries, x, tensions …).
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from labstand.archive.atomic import write_atomic, write_bytes_atomic
 from labstand.archive.errors import ArchiveError
 from labstand.archive.session import FrfMatrix, SessionArchive, stack_frfs
 from labstand.errors import DataFormatError
+from labstand.io.uff_frf import write_pyuff_sets
 
 log = logging.getLogger(__name__)
 
@@ -59,9 +64,14 @@ UFF_DIR_PLUS_Z = 3
 CSV_FORMS: tuple[str, ...] = ("reim", "magphase")
 
 POINTS_COLUMNS: tuple[str, ...] = (
-    "block", "tension_nominal_N", "point_index", "x_m", "status", "reason", "retries", "min_coherence",
+    "block", "tension_nominal_N", "point", "point_index", "x_m", "status", "reason", "retries", "min_coherence",
     "tension_before_N", "tension_after_N", "vibrometer_range_m_s_per_V", "started_utc", "finished_utc",
 )
+
+
+def point_column(point_index: int) -> str:
+    """A point's name in CSV column headers: ``point_8`` for point_index 7 (1-based, as people number them)."""
+    return f"point_{point_index + 1}"
 
 
 def node_number(point_index: int) -> int:
@@ -129,8 +139,9 @@ def uff_datasets(archive: SessionArchive, *, estimator: str = "H1", blocks: Sequ
     dsets: list[dict] = [
         pyuff.prepare_164(units_code=1, units_description="SI", temp_mode=1, length=1.0, force=1.0, temp=1.0,
                           temp_offset=273.15),
-        pyuff.prepare_15(node_nums=nodes, def_cs=np.zeros_like(nodes), disp_cs=np.zeros_like(nodes),
-                         color=np.ones_like(nodes), x=x_plan, y=np.zeros_like(x_plan), z=np.zeros_like(x_plan)),
+        # 2411 (double precision) rather than 15 (E13.5): the positions survive the file exactly
+        pyuff.prepare_2411(node_nums=nodes, def_cs=np.zeros_like(nodes), disp_cs=np.zeros_like(nodes),
+                           color=np.ones_like(nodes), x=x_plan, y=np.zeros_like(x_plan), z=np.zeros_like(x_plan)),
     ]
     if nodes.size >= 2:
         dsets.append(pyuff.prepare_82(trace_num=1, n_nodes=int(nodes.size), color=1, id="strip centerline",
@@ -146,19 +157,20 @@ def uff_datasets(archive: SessionArchive, *, estimator: str = "H1", blocks: Sequ
             raise DataFormatError(f"{archive.directory}: block {block} frequency axis is not evenly spaced; "
                                   f"UFF 58 even abscissa needs equal steps")
         for row, attrs in enumerate(rows):
+            point = int(attrs["point_index"]) + 1  # 1-based in the ID lines, as the UFF node number is
             for kind, data in (("FRF", matrix.H[row]), ("coherence", matrix.coherence[row])):
                 if kind == "coherence" and not include_coherence:
                     continue
                 if not np.all(np.isfinite(data)):
                     # pyuff silently writes NaN as 0: refuse rather than export a fake zero.
-                    raise DataFormatError(f"{archive.directory}: block {block} point {attrs['point_index']} {kind} has "
+                    raise DataFormatError(f"{archive.directory}: block {block} point {point} {kind} has "
                                           f"non-finite values above {matrix.f_Hz[0]:g} Hz; pass band_Hz (--band) "
                                           f"to export a finite band")
                 frf = kind == "FRF"
                 dset = pyuff.prepare_58(
                     binary=int(binary),
                     id1=f"{estimator} velocity per {attrs['reference']}" if frf else f"coherence for {estimator}",
-                    id2=f"{block} T={attrs['tension_nominal_N']:g} N point {attrs['point_index']} x={attrs['x_m']:.6f} m",
+                    id2=f"{block} T={attrs['tension_nominal_N']:g} N point {point} x={attrs['x_m']:.6f} m",
                     id3=f"status {attrs['status']} retries {attrs['retries']} min_coherence {attrs['min_coherence']:.4f}",
                     id4=f"session {archive.directory.name} started {created}",
                     id5=f"labstand {__version__}",
@@ -188,7 +200,7 @@ def uff_datasets(archive: SessionArchive, *, estimator: str = "H1", blocks: Sequ
 
 def export_uff(archive: SessionArchive, path: str | Path, *, estimator: str = "H1",
                blocks: Sequence[str] | None = None, include_failed: bool = False,
-               band_Hz: tuple[float, float] | None = None, include_coherence: bool = True, binary: bool = False,
+               band_Hz: tuple[float, float] | None = None, include_coherence: bool = True, binary: bool = True,
                reference_node: int = 1000) -> Path:
     """Write the archive's FRFs with geometry to a UFF file, atomically.
 
@@ -207,7 +219,7 @@ def export_uff(archive: SessionArchive, path: str | Path, *, estimator: str = "H
     include_coherence : bool
         Also write one coherence function (type 6) per point.
     binary : bool
-        Write 58b (binary) data records instead of ASCII.
+        Write 58b (binary) data records, which keep every double exactly (default); False: ASCII 58.
     reference_node : int
         UFF node number given to the drive (reference) of every FRF.
 
@@ -221,10 +233,7 @@ def export_uff(archive: SessionArchive, path: str | Path, *, estimator: str = "H
                          band_Hz=band_Hz, include_coherence=include_coherence, binary=binary,
                          reference_node=reference_node)
 
-    def writer(tmp: Path) -> None:
-        pyuff.UFF(str(tmp)).write_sets(dsets, mode="overwrite")
-
-    write_atomic(path, writer)
+    write_atomic(path, lambda tmp: write_pyuff_sets(tmp, dsets))
     log.info("wrote %s (%d UFF datasets)", path, len(dsets))
     return path
 
@@ -265,7 +274,8 @@ def export_csv(archive: SessionArchive, directory: str | Path, *, estimator: str
         header = ["f_Hz"]
         columns = [matrix.f_Hz]
         for row, attrs in enumerate(rows):
-            tag = f"p{int(attrs['point_index']):03d}_{estimator}"
+            column = point_column(int(attrs["point_index"]))
+            tag = f"{column}_{estimator}"
             H = matrix.H[row]
             if form == "reim":
                 header += [f"{tag}_re_m_per_s_per_V", f"{tag}_im_m_per_s_per_V"]
@@ -273,13 +283,14 @@ def export_csv(archive: SessionArchive, directory: str | Path, *, estimator: str
             else:
                 header += [f"{tag}_mag_m_per_s_per_V", f"{tag}_phase_rad"]
                 columns += [np.abs(H), np.angle(H)]
-            header.append(f"p{int(attrs['point_index']):03d}_coherence")
+            header.append(f"{column}_coherence")
             columns.append(matrix.coherence[row])
         path = directory / f"frf_{block}.csv"
         write_bytes_atomic(path, _csv_bytes(header, zip(*[c.tolist() for c in columns])))
         written.append(path)
         for summary in archive.point_summaries(block):
-            point_rows.append([summary[name] for name in POINTS_COLUMNS])
+            row = {**summary, "point": int(summary["point_index"]) + 1}
+            point_rows.append([row[name] for name in POINTS_COLUMNS])
     path = directory / "points.csv"
     write_bytes_atomic(path, _csv_bytes(POINTS_COLUMNS, point_rows))
     written.append(path)

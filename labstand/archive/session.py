@@ -6,6 +6,7 @@ Layout (``labstand-archive/1``, documented in docs/ARCHIVE.md)::
         session.json            written once at creation: configs, versions, seed, identities, plan
         events.jsonl            append-only journal (session_start, point_done, interruption, resume, session_end …)
         blocks/<block>/point_<iii>.h5   one HDF5 file per point and tension block (see pointfile.py)
+        control/<block>/controller.h5, test_<iii>.h5   a closed-loop session's controller and tests (loopfile.py)
         .lock                   held (flock) by the one process writing the archive
 
 Truth about which points are finished is the set of point files: each is written atomically, so a
@@ -21,7 +22,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, NamedTuple, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -29,11 +30,20 @@ from labstand import __version__
 from labstand.archive import atomic
 from labstand.archive.errors import ArchiveError, ArchiveLockedError
 from labstand.archive.journal import EVENT_KINDS, Journal, read_events
+from labstand.archive.loopfile import (CONTROL_DIR, CONTROLLER_FILE, LoopTestRecord, loop_test_filename,
+                                       read_controller_file, read_loop_test_file, write_controller_file,
+                                       write_loop_test_file)
 from labstand.archive.pointfile import point_filename, read_point_file, read_point_frf, read_point_summary, \
     write_point_file
 from labstand.archive.provenance import host_info, software_versions, to_jsonable
 from labstand.archive.records import ArchivePlan, FrfData, PointRecord, utc_now
 from labstand.errors import DataFormatError
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas as pd
+    import xarray as xr
+
+    from labstand.io.frfset import FrfSet
 
 log = logging.getLogger(__name__)
 
@@ -196,6 +206,7 @@ class SessionArchive:
         self._journal: Journal | None = None
         self._lock: _WriteLock | None = None
         self._closed = False
+        self._summaries: dict[Path, tuple[tuple[int, int], dict[str, Any]]] = {}
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -380,6 +391,64 @@ class SessionArchive:
         log.debug("wrote %s (%s)", path, record.status)
         return path
 
+    # ------------------------------------------------------------------ closed-loop sessions
+    def _control_block_dir(self, block: str, *, create: bool = False) -> Path:
+        self._check_block(block)
+        path = self.directory / CONTROL_DIR / block
+        if create and not path.is_dir():
+            path.mkdir(parents=True)
+            atomic.fsync_dir(path.parent)
+            atomic.fsync_dir(path.parent.parent)
+        return path
+
+    def write_controller(self, block: str, *, tension_N: float, fs_Hz: float, arrays: Mapping[str, np.ndarray],
+                         design: Mapping[str, Any]) -> Path:
+        """Store the controller a closed-loop block runs (never overwritten) and journal it."""
+        self._require_writable()
+        path = self._control_block_dir(block, create=True) / CONTROLLER_FILE
+        if path.exists():
+            raise ArchiveError(f"{path} already exists; a block's controller is never overwritten")
+        write_controller_file(path, block=block, tension_N=tension_N, fs_Hz=fs_Hz, arrays=arrays, design=design)
+        self.record_event("control_design", block=block, tension_N=tension_N, fs_Hz=fs_Hz,
+                          verdict=design.get("verdict"), file=str(path.relative_to(self.directory).as_posix()))
+        return path
+
+    def controller(self, block: str) -> tuple[dict[str, np.ndarray], dict[str, Any]] | None:
+        """(matrices, attributes) of the block's stored controller, or None."""
+        path = self._control_block_dir(block) / CONTROLLER_FILE
+        return read_controller_file(path) if path.exists() else None
+
+    def write_loop_test(self, record: LoopTestRecord) -> Path:
+        """Store one closed-loop test atomically (never overwritten) and journal it."""
+        self._require_writable()
+        path = self._control_block_dir(record.block, create=True) / loop_test_filename(record.index)
+        if path.exists():
+            raise ArchiveError(f"{path} already exists; a finished test is never overwritten")
+        write_loop_test_file(path, record)
+        self.record_event("control_test", block=record.block, test_index=record.index,
+                          label=record.test.get("label"), status=record.status, stop=record.stop,
+                          file=str(path.relative_to(self.directory).as_posix()))
+        return path
+
+    def _loop_test_paths(self, block: str) -> dict[int, Path]:
+        directory = self._control_block_dir(block)
+        if not directory.is_dir():
+            return {}
+        paths = {}
+        for path in directory.iterdir():
+            name = path.name
+            if not atomic.is_tmp(path) and name.startswith("test_") and name.endswith(".h5") and name[5:-3].isdigit():
+                paths[int(name[5:-3])] = path
+        return dict(sorted(paths.items()))
+
+    def completed_tests(self, block: str) -> set[int]:
+        """Indices of the closed-loop tests of ``block`` that are on disk (stopped ones too)."""
+        return set(self._loop_test_paths(block))
+
+    def loop_tests(self, block: str) -> list[LoopTestRecord]:
+        """Every closed-loop test of ``block``, raw samples included, by index."""
+        return [read_loop_test_file(p) for p in self._loop_test_paths(block).values()]
+
     def record_event(self, kind: str, **fields: Any) -> None:
         """Append an event to the journal (durable on return). ``kind`` must be one of EVENT_KINDS.
 
@@ -414,6 +483,9 @@ class SessionArchive:
             status = "complete" if self.is_complete() else "incomplete"
         if status not in END_STATUSES:
             raise ArchiveError(f"close status {status!r} not allowed; allowed: {', '.join(END_STATUSES)}")
+        tests = {b: len(self.completed_tests(b)) for b in self.blocks()}
+        if any(tests.values()):  # a closed-loop session's tests
+            fields.setdefault("completed_tests", tests)
         try:
             self.record_event("session_end", status=status,
                               completed={b: len(self.completed_points(b)) for b in self.blocks()}, **fields)
@@ -501,9 +573,21 @@ class SessionArchive:
         return [read_point_file(path) for path in self._point_paths(block).values()]
 
     def point_summaries(self, block: str) -> list[dict[str, Any]]:
-        """Root attributes of each finished point of ``block`` (no data read), sorted by point index."""
+        """Root attributes of each finished point of ``block`` (no data read), sorted by point index.
+
+        Kept per file while its size and modification time stay the same (a report asks several times,
+        and opening an HDF5 file costs far more than a stat)."""
         self._check_block(block)
-        return [read_point_summary(path) for path in self._point_paths(block).values()]
+        out = []
+        for path in self._point_paths(block).values():
+            st = path.stat()
+            key = (st.st_size, st.st_mtime_ns)
+            cached = self._summaries.get(path)
+            if cached is None or cached[0] != key:
+                cached = (key, read_point_summary(path))
+                self._summaries[path] = cached
+            out.append(dict(cached[1]))
+        return out
 
     def point_frfs(self, block: str, *, include_failed: bool = False) -> list[tuple[dict[str, Any], FrfData]]:
         """(root attributes, selected FRF) of each finished point of ``block`` that has an FRF, by index.
@@ -541,6 +625,29 @@ class SessionArchive:
             raise ArchiveError(f"{self.directory}: block {block} has no point with an FRF"
                                f"{'' if include_failed else ' (failed points excluded)'}")
         return stack_frfs(pairs, estimator=estimator)
+
+    def frf_set(self, block: str, *, estimator: str = "H1", include_failed: bool = False) -> "FrfSet":
+        """One block's FRFs as the :class:`labstand.io.FrfSet` every analysis takes (see
+        :func:`labstand.archive.frames.archive_frf_set`)."""
+        from labstand.archive.frames import archive_frf_set
+
+        self._check_block(block)
+        return archive_frf_set(self, block, estimator=estimator, include_failed=include_failed)
+
+    def to_xarray(self) -> "xr.Dataset":
+        """Every block's H1, H2 and coherence as one ``xarray.Dataset`` over (block, point, frequency), with
+        coordinates ``f_Hz``, ``x_m`` (both indexed: ``ds.sel(x_m=0.084, f_Hz=72.5, method="nearest")``) and
+        ``tension_N``; see :func:`labstand.archive.frames.archive_to_xarray`."""
+        from labstand.archive.frames import archive_to_xarray
+
+        return archive_to_xarray(self)
+
+    def to_dataframe(self) -> "pd.DataFrame":
+        """One row per finished point: block, point (1-based), x, status, reason, retries, tensions and the
+        quality gate's own coherence metric; see :func:`labstand.archive.frames.archive_to_dataframe`."""
+        from labstand.archive.frames import archive_to_dataframe
+
+        return archive_to_dataframe(self)
 
     def events(self) -> list[dict[str, Any]]:
         """Every journal event, oldest first (a truncated last line is ignored)."""

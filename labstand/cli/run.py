@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -39,17 +38,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rep = add_command(
         subparsers, "reprocess", help="recompute FRFs from an archive's raw bursts or from external time data",
         description="H1/H2/coherence from a session archive (every finished point's selected attempt) or from "
-                    "time data: .npy (row 0 time, row 1 drive, then responses), .csv, UFF 58 (.uff/.unv).")
+                    "time data: .npy (row 0 time, row 1 drive, then responses), .csv, UFF 58 (.uff/.unv). A file of "
+                    "FRFs (UFF 58 type 4, CSV, npz) is read as it is and its peaks listed.")
     rep.add_argument("source", metavar="SOURCE", help="archive directory, .npy/.csv file or directory, .uff file")
     rep.add_argument("--estimator", choices=("H1", "H2"), default="H1")
-    rep.add_argument("--window", default="rectangular",
-                     help="rectangular (default), hann, exponential:<end>, force:<fraction>, or 'force:0.05,"
-                          "exponential:0.1'")
+    rep.add_argument("--window", default=None,
+                     help="rectangular (default for bursts and records), hann (default for one continuous record "
+                          "cut into Welch segments), exponential:<end>, force:<fraction>, or 'force:0.05,exponential:0.1'")
     rep.add_argument("--averages", type=positive_int, metavar="N", help="use the first N bursts/records (default all)")
     rep.add_argument("--drive-channel", type=int, metavar="I", help="response channel to use as the drive (UFF)")
-    rep.add_argument("--nperseg", type=positive_int, metavar="N", help="Welch segment length for continuous records")
+    rep.add_argument("--nperseg", type=positive_int, metavar="N",
+                     help="Welch segment length (default for one continuous record: ~1/8 of it, 50 %% overlap)")
     rep.add_argument("--block", action="append", metavar="NAME", help="archive block(s) to use (default all)")
-    add_band_option(rep, "band for the peaks and the coherence summary [Hz] (default the whole axis)")
+    add_band_option(rep, "band for the peaks and the coherence summary [Hz] (default: archives the session's gate "
+                         "band within the anti-alias low-pass, else the whole axis)")
     rep.add_argument("--prominence-dB", type=float, default=6.0, help="peak prominence (default 6 dB)")
     rep.add_argument("--min-rel-level-dB", type=float, default=-20.0,
                      help="ignore peaks more than this many dB below the highest (default -20)")
@@ -161,17 +163,25 @@ def _plan(args: argparse.Namespace, session) -> int:
     if args.out:
         checked_path(args.out, key="--out", must_exist=False, kind="dir")
     report = check_offline(session, output_dir=args.out)
+    # a closed-loop session measures at its sensor point only: its own plan says what it will do
+    described = session.plan.describe() if session.control is None else (
+        f"{session.control.describe()}\n  estimated rig time: {report.estimated_duration_s / 60:.1f} min "
+        f"({len(session.control.tests()) * len(session.plan.tensions_N)} tests if none is repeated)")
     if not report.ok:
         if not args.json:
-            print(session.plan.describe())
+            print(described)
             print(report.describe())
         raise report.error()
     if args.json:
+        control = session.control
         emit_json(args, {"session": str(session.path), "rig": str(session.rig_path), "ok": report.ok,
-                         "plan": session.plan.as_dict(), "checks": [c.as_dict() for c in report.checks],
-                         "estimated_duration_s": session.plan.estimated_duration_s()}, command="run.plan")
+                         "plan": session.plan.as_dict(),
+                         "control": None if control is None else
+                         {**control.as_table(), "tests": [t.as_dict() for t in control.tests()]},
+                         "checks": [c.as_dict() for c in report.checks],
+                         "estimated_duration_s": report.estimated_duration_s}, command="run.plan")
     else:
-        print(session.plan.describe())
+        print(described)
         print(report.describe())
     return 0
 
@@ -213,49 +223,33 @@ def _resume_hint(exc: BaseException) -> str:
     return f"; continue with: labstand run --resume {directory}" if directory is not None else ""
 
 
-def _finite(value: float) -> float | None:
-    return float(value) if math.isfinite(value) else None
-
-
 def reprocess_command(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from labstand.scan.reprocess import peaks_of, reprocess, write_frfs
+    from labstand.scan.reprocess import reprocess_source
 
     checked_path(args.source, key="SOURCE")
     if args.out:
         checked_path(args.out, key="--out", must_exist=False, kind="file")
-    band = check_band(args.band)
-    kind, frfs = reprocess(args.source, estimator=args.estimator, window=args.window, averages=args.averages,
-                           drive_channel=args.drive_channel, nperseg=args.nperseg,
-                           blocks=tuple(args.block) if args.block else None)
-    written = write_frfs(args.out, frfs) if args.out else None
-    rows: list[dict[str, Any]] = []
-    for frf in frfs:
-        est = frf.estimate
-        f, c = est.f_Hz, est.coherence[0]
-        sel = np.ones_like(f, dtype=bool) if band is None else (f >= band[0]) & (f <= band[1])
-        sel &= np.isfinite(est.H[0])
-        peaks = peaks_of(frf, band_Hz=band, prominence_dB=args.prominence_dB,
-                         min_rel_level_dB=args.min_rel_level_dB)
-        rows.append({"label": frf.label, "block": frf.block,
-                     "point": None if frf.point_index is None else frf.point_index + 1, "x_m": frf.x_m,
-                     "status": frf.status, "n_averages": est.n_averages, "df_Hz": est.df_Hz,
-                     "min_coherence": _finite(float(np.min(c[sel]))) if np.any(sel) else None,
-                     "peaks": [{"frequency_Hz": p.f_Hz, "magnitude": p.magnitude, "coherence": p.coherence,
-                                "prominence_dB": p.prominence_dB} for p in peaks]})
+    result = reprocess_source(args.source, estimator=args.estimator, window=args.window, averages=args.averages,
+                              drive_channel=args.drive_channel, nperseg=args.nperseg,
+                              blocks=tuple(args.block) if args.block else None, band_Hz=check_band(args.band),
+                              prominence_dB=args.prominence_dB, min_rel_level_dB=args.min_rel_level_dB, out=args.out)
     if args.json:
-        emit_json(args, {"source": str(args.source), "kind": kind, "estimator": args.estimator,
-                         "window": frfs[0].estimate.window.text, "out": str(written) if written else None,
-                         "frfs": rows})
-    else:
-        print(f"{args.source} ({kind}): {len(frfs)} FRF(s), {args.estimator}, window "
-              f"{frfs[0].estimate.window.text}, {frfs[0].estimate.df_Hz:g} Hz lines")
-        for row in rows:
-            peaks = ", ".join(f"{p['frequency_Hz']:g} Hz (coh {p['coherence']:.3f})" for p in row["peaks"]) or "none"
-            print(f"  {row['label']}: {row['n_averages']} averages, min coherence "
-                  f"{row['min_coherence'] if row['min_coherence'] is None else round(row['min_coherence'], 4)}; "
-                  f"peaks: {peaks}")
-        if written:
-            print(f"wrote {written}")
+        emit_json(args, result.as_dict())
+        return 0
+    band = result.band_Hz
+    print(f"{args.source} ({result.kind}): {len(result.rows)} FRF(s), {result.estimator or 'estimator not stated'}"
+          + (f", window {result.window}" if result.window else "") + f", {result.df_Hz:g} Hz lines"
+          + (f"; peaks in {band[0]:g}-{band[1]:g} Hz" if band else ""))
+    for note in result.notes:
+        print(f"  {note}")
+    for row in result.rows:
+        peaks = ", ".join(f"{p['frequency_Hz']:g} Hz" + ("" if p["coherence"] is None else f" (coh {p['coherence']:.3f})")
+                          for p in row["peaks"]) or "none"
+        where = "" if row["x_mm"] is None else f" x = {row['x_mm']:.1f} mm"
+        coh = row["coherence_note"] or ("min coherence —" if row["min_coherence"] is None else
+                                        f"min coherence {row['min_coherence']:.4f}")
+        averages = "" if row["n_averages"] is None else f"{row['n_averages']} averages, "
+        print(f"  {row['label']}{where}: {averages}{coh}; peaks: {peaks}")
+    if result.out:
+        print(f"wrote {result.out}")
     return 0

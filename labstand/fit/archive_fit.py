@@ -13,14 +13,15 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from labstand import progress
-from labstand.archive import FRF_REFERENCES, SessionArchive
+from labstand.archive import FRF_REFERENCES, ArchiveError, SessionArchive
 from labstand.errors import ConfigError, DataFormatError
+from labstand.io.frfset import FrfSet
 from labstand.fit.update import DEFAULT_BAND_HZ, DEFAULT_FREE, TensionPrior, UpdateResult, fit_frfs
 from labstand.model.design import StripDesign
 
@@ -90,28 +91,7 @@ def input_scale_for(reference: str, rig_config: Mapping[str, Any]) -> float:
     raise DataFormatError(f"unknown FRF reference {reference!r}; expected one of {', '.join(FRF_REFERENCES)}")
 
 
-def _n_averages(details: Mapping[str, Any]) -> int | None:
-    """Averages per FRF from the plan details (top level or its ``acquisition`` table)."""
-    acquisition = details.get("acquisition")
-    for where in (details, acquisition if isinstance(acquisition, Mapping) else {}):
-        for key in ("n_averages", "averages", "n_bursts", "bursts"):
-            value = where.get(key)
-            if isinstance(value, (int, float)) and not isinstance(value, bool) and value >= 1:
-                return int(value)
-    return None
-
-
-def _warn_missing_points(archive: SessionArchive, block: str) -> None:
-    """An archive that stopped early (Ctrl-C, a fault, a kill) is fitted on what it has, but says so."""
-    done = archive.completed_points(block)
-    missing = [i + 1 for i in range(len(archive.plan.x_m)) if i not in done]
-    if missing:
-        log.warning("%s block %s: %d of %d points missing (archive status %s): points %s; the fit uses the "
-                    "others (continue the measurement with: labstand run --resume %s)", archive.directory, block,
-                    len(missing), len(archive.plan.x_m), archive.status, _ranges(missing), archive.directory)
-
-
-def _ranges(numbers: list[int]) -> str:
+def _ranges(numbers: Sequence[int]) -> str:
     """``[1, 2, 3, 7]`` -> ``'1-3, 7'``."""
     runs: list[list[int]] = []
     for n in numbers:
@@ -122,7 +102,23 @@ def _ranges(numbers: list[int]) -> str:
     return ", ".join(f"{r[0]}" if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in runs)
 
 
-@progress.stages("fit", total=4)
+def _warn_missing_points(frf_set: FrfSet) -> None:
+    """An archive block that stopped early (Ctrl-C, a fault, a kill) is fitted on what it has, but says so."""
+    meta = frf_set.metadata
+    missing = meta.get("missing_points") or ()
+    if missing:
+        planned = meta.get("planned_points")
+        archive = ", ".join(str(p) for p in frf_set.source)
+        log.warning("%s block %s: %d of %s points missing (archive status %s): points %s; the fit uses the others "
+                    "(continue the measurement with: labstand run --resume %s)", archive, frf_set.name,
+                    len(missing), planned, meta.get("archive_status"), _ranges(missing), archive)
+
+
+#: The fit's progress stages: FRFs read, modes identified, modal-data stage, FRF stage.
+FIT_STAGES = 4
+
+
+@progress.stages("fit", total=FIT_STAGES)
 def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
                 free: Sequence[str] | str = DEFAULT_FREE, band_Hz: tuple[float, float] = DEFAULT_BAND_HZ,
                 estimator: str = "H1", tension_prior: TensionPrior | str | None = None,
@@ -155,36 +151,76 @@ def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
         block = with_points[0]
     elif block not in blocks:
         raise ConfigError("no such block in the archive", key="block", value=block, allowed=", ".join(blocks))
-    tension = archive.plan.tension_of(block)
-    _warn_missing_points(archive, block)
-    pairs = archive.point_frfs(block)
-    if not pairs:
-        raise DataFormatError(f"{directory}: block {block} has no point with a usable FRF")
-    references = {frf.reference for _, frf in pairs}
-    if len(references) != 1:
-        raise DataFormatError(f"{directory}: block {block} mixes FRF references {sorted(references)}; "
-                              "reprocess the points against one drive record")
-    reference = references.pop()
-    scale = input_scale_for(reference, archive.metadata.rig_config)
-    mat = archive.frf_matrix(block, estimator=estimator)
-    readings = tuple(float(v) for a, _ in pairs for v in (a.get("tension_before_N"), a.get("tension_after_N"))
-                     if v is not None and np.isfinite(v))
+    try:
+        frf_set = archive.frf_set(block, estimator=estimator)
+    except ArchiveError as exc:
+        raise DataFormatError(f"{directory}: block {block} has no point with a usable FRF ({exc})") from None
+    fit = fit_frf_set.__wrapped__  # type: ignore[attr-defined]  # undecorated: its stages tick this bar
+    return fit(frf_set, free=free, band_Hz=band_Hz, tension_prior=tension_prior, design=design,
+               n_averages=n_averages, **kwargs)
+
+
+@progress.stages("fit", total=FIT_STAGES)
+def fit_frf_set(frf_set: FrfSet, *, free: Sequence[str] | str = DEFAULT_FREE,
+                band_Hz: tuple[float, float] = DEFAULT_BAND_HZ, tension_prior: TensionPrior | str | None = None,
+                design: StripDesign | None = None, n_averages: int | None = None, tension_N: float | None = None,
+                input_scale: float | None = None, **kwargs: Any) -> ArchiveFit:
+    """Fit the FE model to FRFs of this strip from any source (archive block, UFF, CSV, npz, time data).
+
+    The FRFs must be velocity (or displacement / acceleration, converted) per drive volt at known positions
+    (``frf_set.x_m``, from the file's geometry or :meth:`FrfSet.with_positions`). What a volt is comes
+    from ``metadata['reference']`` (an archive, or a labstand UFF export's ID line), else amplifier-input
+    volts; PZT volts per FRF volt from ``metadata['rig_config']`` or ``input_scale``.
+
+    Parameters
+    ----------
+    tension_N : nominal tension of the start design [N]; default ``metadata['tension_nominal_N']``
+    input_scale : PZT volts per FRF volt [V/V]; default from the reference and rig configuration
+    Others as :func:`fit_archive`.
+
+    Raises
+    ------
+    DataFormatError, ConfigError
+        If the FRFs are not per volt, have no positions, or say nothing of their response quantity.
+    """
+    where = frf_set.where
+    _warn_missing_points(frf_set)
+    if frf_set.x_m is None or not np.all(np.isfinite(frf_set.x_m)):
+        raise ConfigError(f"{where}: the FRFs have no position for every response; give them from the file's "
+                          "geometry (UFF 15/2411), '# x_mm:' in a CSV, or --x-mm", key="--x-mm")
+    if frf_set.reference_unit not in ("V", ""):
+        raise DataFormatError(f"{where}: FRFs per {frf_set.reference_unit}; the strip model is driven in volts at the "
+                              "PZT, so the fit needs FRFs per volt")
+    if frf_set.quantity == "unknown":
+        log.warning("%s: the FRFs do not say what their response is; taken as velocity (mobility)", where)
+        frf_set = replace(frf_set, quantity="mobility")
+    mobility = frf_set.as_quantity("mobility")
+    meta = frf_set.metadata
+    reference = str(meta.get("reference") or "amplifier_input_V")
+    if reference not in FRF_REFERENCES:
+        log.warning("%s: unknown FRF reference %r; taken as amplifier-input volts", where, reference)
+        reference = "amplifier_input_V"
+    scale = float(input_scale) if input_scale is not None else \
+        input_scale_for(reference, meta.get("rig_config") or {})
+    tension = float(tension_N if tension_N is not None else meta.get("tension_nominal_N") or StripDesign().tension_N)
+    if tension_N is None and meta.get("tension_nominal_N") is None:
+        log.warning("%s: no nominal tension known; the fit starts from %g N", where, tension)
+    readings = tuple(float(v) for v in meta.get("tension_readings_N", ()))
     if isinstance(tension_prior, str):
         if tension_prior != "loadcell":
             raise ConfigError("unknown tension prior", key="tension_prior", value=tension_prior,
                               allowed="'loadcell', MEAN,STD or none")
         if not readings:
-            raise DataFormatError(f"{directory}: block {block} has no load-cell readings for a tension prior")
-        tension_prior = TensionPrior(float(np.mean(readings)),
-                                     max(float(np.std(readings)), MIN_PRIOR_STD_N))
+            raise DataFormatError(f"{where}: no load-cell readings for a tension prior")
+        tension_prior = TensionPrior(float(np.mean(readings)), max(float(np.std(readings)), MIN_PRIOR_STD_N))
     nominal = design or StripDesign().with_tension(tension)
-    n_avg = n_averages or _n_averages(archive.plan.details)
-    log.info("fitting %s block %s: %d points, reference %s (x%g), n_averages %s", directory, block,
-             mat.x_m.size, reference, scale, n_avg)
+    n_avg = n_averages or meta.get("n_averages")
+    H, coherence = mobility.matrix(0)
+    log.info("fitting %s: %d points, reference %s (x%g), n_averages %s", where, H.shape[0], reference, scale, n_avg)
     progress.advance("identifying modes")
-    result = fit_frfs(mat.f_Hz, mat.x_m, mat.H, coherence=mat.coherence, design=nominal, free=free,
+    result = fit_frfs(mobility.f_Hz, mobility.x_m, H, coherence=coherence, design=nominal, free=free,
                       band_Hz=band_Hz, drive="amplifier", amplifier_gain=scale, n_averages=n_avg,
                       tension_prior=tension_prior, **kwargs)
-    return ArchiveFit(directory=str(directory), block=block, tension_nominal_N=float(tension),
-                      reference=reference, input_scale=scale, tension_readings_N=readings, n_averages=n_avg,
-                      result=result)
+    source = ", ".join(str(p) for p in frf_set.source)
+    return ArchiveFit(directory=source, block=frf_set.name, tension_nominal_N=tension, reference=reference,
+                      input_scale=scale, tension_readings_N=readings, n_averages=n_avg, result=result)

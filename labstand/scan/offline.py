@@ -12,8 +12,13 @@ be known offline:
   ``monitor_range_V``, ``max_points``, the load cell's ``capacity_N``), when it has them;
 - what neither can tell is listed as "not checked" (the run checks it once the rig is open).
 
+A closed-loop session (``[control]``) gets the checks the run makes before its first loop
+(:func:`labstand.scan.closed_loop.check_control`): a DAQ that closes a loop, the watchdog's command limit
+from the voltage budget, the loop rate against the anti-alias filter, a fixed vibrometer range, the
+initial condition, and every ring-down burst and closed-loop chirp through the budget.
+
 Beyond the run's own checks it estimates the record sizes against the machine: the bursts of one point
-in memory and the archive on disk. Nothing is opened, moved or energized.
+(or the loop records of one test) in memory and the archive on disk. Nothing is opened, moved or energized.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import logging
 import os
 import shutil
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
@@ -48,12 +53,14 @@ _MEMORY_FRACTION = 0.5
 @dataclass(frozen=True)
 class OfflineCheck:
     """One check: ``status`` is ``"ok"``, ``"failed"`` or ``"not checked"``; ``detail`` says what was
-    compared, or why it failed, or why it could not be checked; ``safety`` marks limits of the rig."""
+    compared, or why it failed, or why it could not be checked; ``safety`` marks limits of the rig;
+    ``error`` is a failure's exception (its file and key)."""
 
     name: str
     status: str
     detail: str
     safety: bool = False
+    error: LabstandError | None = field(default=None, compare=False, repr=False)
 
     def as_dict(self) -> dict[str, Any]:
         return {"name": self.name, "status": self.status, "detail": self.detail}
@@ -61,11 +68,13 @@ class OfflineCheck:
 
 @dataclass(frozen=True)
 class OfflineReport:
-    """All checks of one session, in order."""
+    """All checks of one session, in order, and the rig time the session takes if every point (or every
+    loop test) passes first time [s]."""
 
     session: Session
     rig: RigConfig
     checks: tuple[OfflineCheck, ...]
+    estimated_duration_s: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -87,10 +96,15 @@ class OfflineReport:
         """The first failure as the error ``labstand run --plan`` exits with (one line)."""
         first = self.failures[0]
         more = len(self.failures) - 1
-        message = f"plan check failed: {first.name}: {first.detail}" + (f" (and {more} more)" if more else "")
+        also = f" (and {more} more)" if more else ""
         if first.safety:
-            return SafetyLimitError(message)
-        return ConfigError(message, file=str(self.session.path) if self.session.path else None)
+            return SafetyLimitError(f"plan check failed: {first.name}: {first.detail}{also}")
+        exc = first.error
+        session_file = str(self.session.path) if self.session.path else None
+        if isinstance(exc, ConfigError):   # its file and key stay where an error document puts them
+            return ConfigError(f"plan check failed: {first.name}: {exc.reason}{also}", file=exc.file or session_file,
+                               key=exc.key, value=exc.value, allowed=exc.allowed)
+        return ConfigError(f"plan check failed: {first.name}: {first.detail}{also}", file=session_file)
 
 
 def _distribution_of(backend: str) -> str:
@@ -134,15 +148,159 @@ class _Checker:
         try:
             detail = check()
         except SafetyLimitError as exc:
-            self.checks.append(OfflineCheck(name, FAILED, str(exc), safety=True))
+            self.checks.append(OfflineCheck(name, FAILED, str(exc), safety=True, error=exc))
             return
         except LabstandError as exc:
-            self.checks.append(OfflineCheck(name, FAILED, str(exc), safety=safety))
+            self.checks.append(OfflineCheck(name, FAILED, str(exc), safety=safety, error=exc))
             return
         if detail is None:
             self.checks.append(OfflineCheck(name, NOT_CHECKED, unchecked, safety=safety))
         else:
             self.checks.append(OfflineCheck(name, OK, detail, safety=safety))
+
+
+@dataclass(frozen=True)
+class _Sizes:
+    """What a session keeps: the worst of one unit (a point's attempts, a test's loop runs) in memory,
+    the archive expected and at worst, and the rig time if everything passes first time."""
+
+    unit: str
+    unit_worst_bytes: float
+    what: str
+    key: str
+    remedy: str
+    expected_bytes: float
+    worst_bytes: float
+    duration_s: float
+
+
+def _scan_sizes(session: Session) -> _Sizes:
+    plan = session.plan
+    acq, q = plan.acquisition, plan.quality
+    attempt_bytes = (_CHANNELS_PER_BURST * acq.averages * acq.n_samples * 8
+                     + (acq.n_samples // 2 + 1) * _FRF_BYTES_PER_LINE)
+    point_worst_bytes = attempt_bytes * (q.max_retries + 1)
+    n_points = plan.n_points * len(plan.tensions_N)
+    return _Sizes(unit="point", unit_worst_bytes=point_worst_bytes,
+                  what=f"{q.max_retries + 1} attempts x {acq.averages} bursts x {acq.n_samples} samples",
+                  key="acquisition.record_s", remedy="fewer averages, a shorter record, a lower fs_Hz or fewer retries",
+                  expected_bytes=n_points * attempt_bytes, worst_bytes=n_points * point_worst_bytes,
+                  duration_s=plan.estimated_duration_s())
+
+
+def _control_sizes(session: Session) -> _Sizes:
+    from labstand.scan.closed_loop import LOOP_RUN_BYTES_PER_SAMPLE, MAX_RANGE_RETRIES, block_programs
+
+    plan, control = session.plan, session.control
+    assert control is not None
+    expected = largest = 0.0
+    duration = 0.0
+    for tension in plan.tensions_N:
+        duration += plan.tension_settle_s + plan.acquisition.settle_s
+        for _, program, runs in block_programs(session, tension):
+            test_bytes = program.n_samples * runs * LOOP_RUN_BYTES_PER_SAMPLE
+            expected += test_bytes
+            largest = max(largest, test_bytes)
+            duration += runs * program.n_samples / control.fs_Hz + control.ring_down.settle_s
+    attempts = MAX_RANGE_RETRIES + 1   # an over-ranged test is repeated one range coarser, its runs kept
+    return _Sizes(unit="test", unit_worst_bytes=largest * attempts,
+                  what=f"up to {attempts} attempts of its loop records", key="control.frf.record_s",
+                  remedy="shorter ring-down or closed-loop FRF records, fewer averages or a lower control.fs_Hz",
+                  expected_bytes=expected, worst_bytes=expected * attempts, duration_s=duration)
+
+
+class _OfflineRig:
+    """The instruments built offline, where :func:`labstand.scan.capabilities.find_capability` looks."""
+
+    def __init__(self, built: Mapping[str, Any], context: BackendContext) -> None:
+        self.roles = tuple(built)
+        self._built = built
+        self.context = context
+
+    def get(self, role: str) -> Any:
+        return self._built[role]
+
+
+def _control_checks(checker: "_Checker", session: Session, config: RigConfig, offline: Callable[[str], Any],
+                    setting: Callable[[str, str], Any], built: Mapping[str, Any], context: BackendContext) -> _Sizes:
+    """The closed-loop checks of :func:`labstand.scan.closed_loop.check_control`, fed from what is known
+    offline; returns the session's record sizes."""
+    from labstand.scan import closed_loop
+    from labstand.scan.capabilities import InitialCondition, find_capability
+    from labstand.scan.measure import conditioning_low_pass
+
+    control = session.control
+    assert control is not None
+    file = str(session.path or "<session>")
+
+    def daq() -> str | None:
+        instrument = offline("daq")
+        if instrument is None:
+            return None
+        closed_loop.check_loop_daq(instrument, file)
+        return f"{config.roles['daq'].backend} DAQ runs hardware-timed single-point loops"
+
+    daq_backend = config.roles["daq"].backend if "daq" in config.roles else "none"
+    checker.run("closed-loop DAQ", daq,
+                unchecked=f"DAQ backend {daq_backend!r} is not configuration-only; checked when the rig is opened")
+    amplifier = offline("amplifier")
+    limits: list[Any] = []
+
+    def command_limit() -> str | None:
+        if amplifier is None:
+            return None
+        limits.append(closed_loop.loop_limits(control, getattr(amplifier, "budget", None), file))
+        return (f"{limits[0].describe()} ({limits[0].max_command_V * amplifier.gain:.4g} V at the bimorph"
+                + (", the voltage budget's own)" if control.max_command_V is None else ")"))
+
+    checker.run("loop command limit", command_limit, safety=True,
+                unchecked="the amplifier is not configuration-only; the limit is derived from its budget when the "
+                          "rig is opened")
+    low_pass = conditioning_low_pass(config, "velocity")
+
+    def loop_rate() -> str:
+        gain = amplifier.gain if amplifier is not None else setting("amplifier", "gain")
+        # the gain does not enter this check (the filter's cutoff against the loop's Nyquist frequency)
+        closed_loop.check_loop_rate(control, float(gain) if gain else 1.0, low_pass, file)
+        if low_pass is None:
+            return f"loop at {control.fs_Hz:g} Hz; the rig file declares no anti-alias filter ([conditioning])"
+        return (f"loop at {control.fs_Hz:g} Hz: Nyquist {control.fs_Hz / 2:g} Hz above the {low_pass.cutoff_Hz:g} Hz "
+                "anti-alias cutoff")
+
+    checker.run("loop rate", loop_rate)
+    if control.vibrometer_range_mm_s_per_V is not None:
+        def vibrometer_range() -> str | None:
+            vibrometer = offline("vibrometer")
+            if vibrometer is None:
+                return None
+            closed_loop.check_vibrometer_range(control, vibrometer.available_ranges(), file)
+            return f"{control.vibrometer_range_mm_s_per_V:g} mm/s/V is one of the vibrometer's ranges"
+
+        checker.run("loop vibrometer range", vibrometer_range,
+                    unchecked="the vibrometer reports its ranges when it is opened")
+    if control.ring_down.initial_condition:
+        def initial_condition() -> str | None:
+            for role in config.roles:
+                offline(role)
+            initial = find_capability(_OfflineRig(built, context), InitialCondition)
+            if initial is None and len(built) < len(config.roles):
+                return None    # a role not built here might still offer it
+            closed_loop.check_initial_condition(control, initial, file)
+            return f"the strip's initial state can be set ({type(initial).__name__})"
+
+        checker.run("initial condition", initial_condition,
+                    unchecked="some roles are built only when the rig is opened")
+
+    def loop_excitations() -> str | None:
+        if amplifier is None or not limits:
+            return None
+        peak = closed_loop.check_excitations(session, limits[0], amplifier.check_waveform, file)
+        return (f"ring-down bursts and closed-loop chirps up to {peak:.3g} V at the amplifier input "
+                f"({peak * amplifier.gain:.4g} V at the bimorph) within the loop limit and the voltage budget")
+
+    checker.run("loop excitations", loop_excitations, safety=True,
+                unchecked="needs the loop's command limit and a configuration-only amplifier")
+    return _control_sizes(session)
 
 
 def check_offline(session: Session, *, backends: Mapping[str, Callable[..., Any]] | None = None,
@@ -237,7 +395,7 @@ def check_offline(session: Session, *, backends: Mapping[str, Callable[..., Any]
                 return None
             limits = (lo, hi)
         lo, hi = plan.check_travel(limits)
-        return (f"{plan.n_points} points {min(plan.x_m) * 1e3:.1f} .. {max(plan.x_m) * 1e3:.1f} mm within "
+        return (f"{plan.n_points} point{'s' if plan.n_points != 1 else ''} {min(plan.x_m) * 1e3:.1f} .. {max(plan.x_m) * 1e3:.1f} mm within "
                 f"{lo * 1e3:.1f} .. {hi * 1e3:.1f} mm")
 
     checker.run("stage travel", travel, safety=True,
@@ -285,28 +443,26 @@ def check_offline(session: Session, *, backends: Mapping[str, Callable[..., Any]
 
     checker.run("load-cell capacity", tension_range, safety=True, unchecked="no capacity_N in the calibration")
 
-    acq, q = plan.acquisition, plan.quality
-    attempt_bytes = (_CHANNELS_PER_BURST * acq.averages * acq.n_samples * 8
-                     + (acq.n_samples // 2 + 1) * _FRF_BYTES_PER_LINE)
-    point_worst_bytes = attempt_bytes * (q.max_retries + 1)
+    if session.control is not None:
+        sizes = _control_checks(checker, session, config, offline, setting, built, context)
+    else:
+        sizes = _scan_sizes(session)
 
     def memory() -> str | None:
         physical = _physical_memory_bytes()
         if physical is None:
             return None
-        if point_worst_bytes > _MEMORY_FRACTION * physical:
-            raise ConfigError(f"one point keeps up to {_fmt_bytes(point_worst_bytes)} of bursts in memory "
-                              f"({q.max_retries + 1} attempts x {acq.averages} bursts x {acq.n_samples} samples), "
-                              f"more than half of this machine's {_fmt_bytes(physical)}",
-                              file=str(session.path) if session.path else None, key="acquisition.record_s",
-                              allowed="fewer averages, a shorter record, a lower fs_Hz or fewer retries")
-        return f"up to {_fmt_bytes(point_worst_bytes)} per point of {_fmt_bytes(physical)}"
+        if sizes.unit_worst_bytes > _MEMORY_FRACTION * physical:
+            raise ConfigError(f"one {sizes.unit} keeps up to {_fmt_bytes(sizes.unit_worst_bytes)} in memory "
+                              f"({sizes.what}), more than half of this machine's {_fmt_bytes(physical)}",
+                              file=str(session.path) if session.path else None, key=sizes.key,
+                              allowed=sizes.remedy)
+        return f"up to {_fmt_bytes(sizes.unit_worst_bytes)} per {sizes.unit} of {_fmt_bytes(physical)}"
 
-    checker.run("memory per point", memory, unchecked="physical memory unknown on this system")
+    checker.run(f"memory per {sizes.unit}", memory, unchecked="physical memory unknown on this system")
 
     def disk() -> str:
-        n_points = plan.n_points * len(plan.tensions_N)
-        expected, worst = n_points * attempt_bytes, n_points * point_worst_bytes
+        expected, worst = sizes.expected_bytes, sizes.worst_bytes
         where = _existing_ancestor(Path(output_dir) if output_dir is not None else session.output_dir)
         free = shutil.disk_usage(where).free
         if expected > free:
@@ -323,4 +479,5 @@ def check_offline(session: Session, *, backends: Mapping[str, Callable[..., Any]
             instrument.close()
         except Exception:  # noqa: BLE001 - nothing was opened; a close failure must not hide the report
             log.debug("closing an offline-built instrument failed", exc_info=True)
-    return OfflineReport(session=session, rig=config, checks=tuple(checker.checks))
+    return OfflineReport(session=session, rig=config, checks=tuple(checker.checks),
+                         estimated_duration_s=sizes.duration_s)

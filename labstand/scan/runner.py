@@ -24,9 +24,11 @@ from typing import Any
 import numpy as np
 
 from labstand.archive import ArchivePlan, SessionArchive, block_name, utc_now
+from labstand.archive.frames import gate_metric
 from labstand.errors import ConfigError, InstrumentError
 from labstand.rig import Rig
 from labstand.scan.capabilities import Reseedable, SettleClock, WallClock, find_capability, find_clock, rig_is_simulated
+from labstand.scan.closed_loop import check_control, control_lines, control_todo, run_control_blocks
 from labstand.scan.hooks import Callback, RunControl, RunEmitter, Subscribers
 from labstand.scan.interrupt import checkpoint, deferred_ctrl_c
 from labstand.scan.measure import measure_point
@@ -50,11 +52,20 @@ class PointSummary:
     retries: int
     min_coherence: float
     tension_N: float
+    gate_coherence: float = float("nan")
+
+    @property
+    def point(self) -> int:
+        """The point's number for people (1-based)."""
+        return self.point_index + 1
 
     def as_json(self) -> dict[str, Any]:
-        return {"block": self.block, "point": self.point_index + 1, "x_m": self.x_m, "status": self.status,
-                "reason": self.reason, "retries": self.retries,
-                "min_coherence": self.min_coherence if np.isfinite(self.min_coherence) else None,
+        def finite(v: float) -> float | None:
+            return v if np.isfinite(v) else None
+
+        return {"block": self.block, "point": self.point, "point_index": self.point_index, "x_m": self.x_m,
+                "x_mm": 1e3 * self.x_m, "status": self.status, "reason": self.reason, "retries": self.retries,
+                "gate_coherence": finite(self.gate_coherence), "min_coherence": finite(self.min_coherence),
                 "tension_N": self.tension_N, "tension_nominal_N": self.tension_nominal_N}
 
 
@@ -73,9 +84,12 @@ class RunResult:
     points : tuple of PointSummary
         Every finished point of the archive (from earlier runs too), block by block.
     measured : int
-        Points measured by this run.
+        Points (closed-loop tests) measured by this run.
     wall_s : float
         Wall time of this run, s.
+    control : dict or None
+        A closed-loop session's summary (:func:`labstand.scan.closed_loop.session_summary`): stability,
+        peak voltage, predicted against measured damping per mode, the verdict; None for a scan.
     """
 
     archive: Path
@@ -84,19 +98,26 @@ class RunResult:
     points: tuple[PointSummary, ...]
     measured: int
     wall_s: float
+    control: dict[str, Any] | None = None
 
     def as_json(self) -> dict[str, Any]:
-        return {"archive": str(self.archive), "simulated": self.simulated, "status": self.status,
-                "measured": self.measured, "wall_s": self.wall_s, "points": [p.as_json() for p in self.points]}
+        out = {"archive": str(self.archive), "simulated": self.simulated, "status": self.status,
+               "measured": self.measured, "wall_s": self.wall_s, "points": [p.as_json() for p in self.points],
+               "control": self.control}
+        return out
 
     def summary(self) -> str:
         counts = {s: sum(p.status == s for p in self.points) for s in ("ok", "retried", "failed")}
-        lines = [f"archive {self.archive} ({'simulated' if self.simulated else 'real'} rig): {self.status}, "
-                 f"{len(self.points)} points ({counts['ok']} ok, {counts['retried']} retried, "
+        where = f"archive {self.archive} ({'simulated' if self.simulated else 'real'} rig): {self.status}, "
+        if self.control is not None:
+            lines = [f"{where}closed loop, {self.measured} test(s) measured in {self.wall_s:.1f} s"]
+            lines.extend(control_lines(self.control))
+            return "\n".join(lines)
+        lines = [f"{where}{len(self.points)} points ({counts['ok']} ok, {counts['retried']} retried, "
                  f"{counts['failed']} failed); {self.measured} measured in {self.wall_s:.1f} s"]
         for p in self.points:
             if p.status == "failed":
-                lines.append(f"  failed: {p.block} point {p.point_index + 1} (x = {p.x_m * 1e3:.1f} mm): {p.reason}")
+                lines.append(f"  failed: {p.block} point {p.point} (x = {p.x_m * 1e3:.1f} mm): {p.reason}")
         return "\n".join(lines)
 
 
@@ -117,7 +138,8 @@ def archive_points(archive: SessionArchive) -> tuple[PointSummary, ...]:
             out.append(PointSummary(block=block, tension_nominal_N=tension, point_index=int(attrs["point_index"]),
                                     x_m=float(attrs["x_m"]), status=str(attrs["status"]),
                                     reason=str(attrs.get("reason", "")), retries=int(attrs["retries"]),
-                                    min_coherence=float(attrs["min_coherence"]), tension_N=0.5 * (before + after)))
+                                    min_coherence=float(attrs["min_coherence"]), tension_N=0.5 * (before + after),
+                                    gate_coherence=gate_metric(attrs)))
     return tuple(out)
 
 
@@ -210,6 +232,7 @@ def run_session(session: Session | None = None, *, out: str | Path | None = None
 
     with Rig.open(session.rig_path, backends=backends) as rig, deferred_ctrl_c():
         check = plan.check(rig)  # before anything moves or is energized
+        control_check = check_control(rig, session) if session.control is not None else None
         simulated = rig_is_simulated(rig)
         clock = clock or find_clock(rig) or WallClock()
         # a simulated rig has no operator to ask: without a tension actuator it measures at the world's tension
@@ -236,8 +259,11 @@ def run_session(session: Session | None = None, *, out: str | Path | None = None
                 archive.record_event("interruption", cause="killed",
                                      message="the previous run stopped without closing the archive "
                                              "(killed or power lost); found on resume")
-        todo = {b: [i for i in range(plan.n_points) if i not in archive.completed_points(b)]
-                for b in archive.blocks()}
+        if session.control is not None:
+            todo = control_todo(archive, session)
+        else:
+            todo = {b: [i for i in range(plan.n_points) if i not in archive.completed_points(b)]
+                    for b in archive.blocks()}
         meter = Progress(sum(len(v) for v in todo.values()), enabled=progress, stream=progress_stream)
         meter.message(plan.describe() if resume is None else
                       f"resuming {directory}: {meter.total} point(s) left")
@@ -251,48 +277,54 @@ def run_session(session: Session | None = None, *, out: str | Path | None = None
         emit.start(archive=directory, session_name=session.name, simulated=simulated, resumed=resume is not None,
                    plan=plan, session_config=session.config, rig_config=rig.config.snapshot(), seed=session.seed)
 
+        control_summary = None
         try:
             if plan.home_stage:
                 rig.scan_stage.home()
-            for tension in plan.tensions_N:
-                block = block_name(tension)
-                if not todo[block]:
-                    continue
-                stopped = control.hold(archive.record_event, before_point=todo[block][0])  # before the tension changes
-                if stopped is not None:
-                    break
-                established = setter.set(tension, plan.tension_settle_s)
-                archive.record_event("block_start", block=block, tension_N=tension,
-                                     tension_reading_N=established.reading_N, method=established.method,
-                                     first_point=todo[block][0], resumed=len(todo[block]) < plan.n_points)
-                emit.block("start", block=block, tension_N=tension, tension_reading_N=established.reading_N,
-                           method=established.method, points_todo=[i + 1 for i in todo[block]])
-                command = plan.drive_waveform()
-                for index in todo[block]:
-                    checkpoint()
-                    stopped = control.hold(archive.record_event, before_point=index)
+            if control_check is not None:
+                control_summary = run_control_blocks(rig, session, archive, setter, clock, meter, control_check)
+                measured = meter.done
+            else:
+                for tension in plan.tensions_N:
+                    block = block_name(tension)
+                    if not todo[block]:
+                        continue
+                    # before the tension changes
+                    stopped = control.hold(archive.record_event, before_point=todo[block][0])
                     if stopped is not None:
                         break
-                    if control.take_retension():
-                        established = setter.set(tension, plan.tension_settle_s)
-                        archive.record_event("note", what="retensioned", block=block, tension_N=tension,
-                                             tension_reading_N=established.reading_N, method=established.method)
-                        emit.block("retensioned", block=block, tension_N=tension,
-                                   tension_reading_N=established.reading_N, method=established.method)
-                    label = f"{block} x={plan.x_m[index] * 1e3:.1f}mm"
-                    meter.start_point(label)
-                    record = measure_point(
-                        rig, plan, block=block, tension_nominal_N=tension, point_index=index, clock=clock,
-                        command_V=command, on_attempt=lambda k, attempt: emit.attempt(
-                            block=block, tension_nominal_N=tension, point_index=index, x_m=plan.x_m[index],
-                            attempt_index=k, attempt=attempt, max_attempts=plan.quality.max_retries + 1))
-                    path = archive.write_point(record)
-                    measured += 1
-                    meter.point_done(label, record.status, record.retries)
-                    emit.point(record, path)
-                if stopped is not None:
-                    break
-                emit.block("end", block=block, tension_N=tension)
+                    established = setter.set(tension, plan.tension_settle_s)
+                    archive.record_event("block_start", block=block, tension_N=tension,
+                                         tension_reading_N=established.reading_N, method=established.method,
+                                         first_point=todo[block][0], resumed=len(todo[block]) < plan.n_points)
+                    emit.block("start", block=block, tension_N=tension, tension_reading_N=established.reading_N,
+                               method=established.method, points_todo=[i + 1 for i in todo[block]])
+                    command = plan.drive_waveform()
+                    for index in todo[block]:
+                        checkpoint()
+                        stopped = control.hold(archive.record_event, before_point=index)
+                        if stopped is not None:
+                            break
+                        if control.take_retension():
+                            established = setter.set(tension, plan.tension_settle_s)
+                            archive.record_event("note", what="retensioned", block=block, tension_N=tension,
+                                                 tension_reading_N=established.reading_N, method=established.method)
+                            emit.block("retensioned", block=block, tension_N=tension,
+                                       tension_reading_N=established.reading_N, method=established.method)
+                        label = f"{block} point {index + 1} (x = {plan.x_m[index] * 1e3:.1f} mm)"
+                        meter.start_point(label)
+                        record = measure_point(
+                            rig, plan, block=block, tension_nominal_N=tension, point_index=index, clock=clock,
+                            command_V=command, on_attempt=lambda k, attempt: emit.attempt(
+                                block=block, tension_nominal_N=tension, point_index=index, x_m=plan.x_m[index],
+                                attempt_index=k, attempt=attempt, max_attempts=plan.quality.max_retries + 1))
+                        path = archive.write_point(record)
+                        measured += 1
+                        meter.point_done(label, record.status, record.retries)
+                        emit.point(record, path)
+                    if stopped is not None:
+                        break
+                    emit.block("end", block=block, tension_N=tension)
         except BaseException as exc:
             # drive to 0 V first, then tell the journal; Rig.__exit__ repeats the safe state and closes
             rig.safe_state()
@@ -300,15 +332,16 @@ def run_session(session: Session | None = None, *, out: str | Path | None = None
                      else "fault" if isinstance(exc, InstrumentError) else "error")
             try:
                 archive.record_event("interruption", cause=cause, error=type(exc).__name__, message=str(exc),
-                                     measured=measured)
+                                     measured=meter.done)
             finally:
                 archive.close("interrupted")
             meter.message(f"interrupted ({cause}: {exc}); finished points are kept in {directory}; "
                           f"continue with: labstand run --resume {directory}")
             exc.archive_dir = directory  # type: ignore[attr-defined]  # lets the CLI name it in its hint
-            emit.end(status="interrupted", archive=directory, measured=measured, wall_s=time.monotonic() - t0,
+            emit.end(status="interrupted", archive=directory, measured=meter.done, wall_s=time.monotonic() - t0,
                      cause=cause, message=str(exc))
             raise
+        complete = False
         try:
             if stopped is not None:
                 rig.safe_state()
@@ -316,12 +349,17 @@ def run_session(session: Session | None = None, *, out: str | Path | None = None
                 meter.message(f"stopped ({stopped}); finished points are kept in {directory}; "
                               f"continue with: labstand run --resume {directory}")
             points = archive_points(archive)
+            if control_check is not None:
+                done = sum(len(archive.completed_tests(b)) for b in archive.blocks())
+                complete = done == len(session.control.tests()) * len(plan.tensions_N)
+            else:
+                complete = len(points) == plan.n_points * len(plan.tensions_N)
         finally:
             # every point is on disk: a failure to summarise must not leave the session looking killed
-            archive.close("interrupted" if stopped is not None else None)
-        status = ("stopped" if stopped is not None
-                  else "complete" if len(points) == plan.n_points * len(plan.tensions_N) else "incomplete")
+            archive.close("interrupted" if stopped is not None else
+                          None if control_check is None else "complete" if complete else "incomplete")
+        status = "stopped" if stopped is not None else "complete" if complete else "incomplete"
         emit.end(status=status, archive=directory, measured=measured, wall_s=time.monotonic() - t0,
                  cause="stopped" if stopped is not None else "", message=stopped or "", points=points)
     return RunResult(archive=directory, simulated=simulated, status=status, points=points, measured=measured,
-                     wall_s=time.monotonic() - t0)
+                     wall_s=time.monotonic() - t0, control=control_summary)
