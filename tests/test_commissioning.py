@@ -51,9 +51,9 @@ def opened_roles(monkeypatch) -> list:
     calls: list = []
     original = Rig.open.__func__
 
-    def spy(cls, rig, *, roles=None, backends=None):
+    def spy(cls, rig, *, roles=None, **options):
         calls.append(None if roles is None else sorted(roles))
-        return original(cls, rig, roles=roles, backends=backends)
+        return original(cls, rig, roles=roles, **options)
 
     monkeypatch.setattr(Rig, "open", classmethod(spy))
     return calls

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from labstand.cli.common import add_command, checked_path, emit_json, finite_float, positive_int
+from labstand.cli.common import add_command, add_visa_library_option, checked_path, emit_json, finite_float, positive_int
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -21,6 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     description="Preflight, then one stage move within the stage's limits; nothing else is "
                                 "opened or energized.")
     p.add_argument("rig", metavar="RIG", help="rig file (TOML)")
+    add_visa_library_option(p)
     move = p.add_mutually_exclusive_group(required=True)
     move.add_argument("--home", action="store_true", help="home the stage (then it reads x_at_zero_m)")
     move.add_argument("--to", type=finite_float, metavar="X_MM", help="move to this strip position [mm]")
@@ -32,6 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                 "zero goes into the rig file's [load_cell.calibration] zero_units. Slack the strip "
                                 "first: a tare under load hides the tension.")
     p.add_argument("rig", metavar="RIG", help="rig file (TOML)")
+    add_visa_library_option(p)
     p.add_argument("--readings", type=positive_int, default=10, metavar="N",
                    help="readings before and after the tare (10)")
     p.add_argument("--write", action="store_true",
@@ -45,6 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                 "summary of the levels against the input ranges, the monitor check, over-range and "
                                 "clipping, and a one-point archive in the normal format.")
     p.add_argument("rig", metavar="RIG", help="rig file (TOML)")
+    add_visa_library_option(p)
     p.add_argument("--session", metavar="SESSION",
                    help="take the excitation, acquisition, quality gate and tension from this session file")
     p.add_argument("--x-mm", type=finite_float, metavar="X",
@@ -65,7 +68,7 @@ def _preflight(args: argparse.Namespace) -> None:
     from labstand.errors import InstrumentError
     from labstand.rig.preflight import preflight
 
-    entries = preflight(args.rig)
+    entries = preflight(args.rig, allowed_visa_libraries=args.allow_visa_library)
     failed = [e for e in entries if not e.ok]
     if failed:
         raise InstrumentError("preflight failed, nothing was moved or energized: "
@@ -82,7 +85,7 @@ def _jog(args: argparse.Namespace) -> int:
 
     checked_path(args.rig, key="RIG", kind="file")
     _preflight(args)
-    with Rig.open(args.rig, roles=["scan_stage"]) as rig:
+    with Rig.open(args.rig, roles=["scan_stage"], allowed_visa_libraries=args.allow_visa_library) as rig:
         stage = rig.scan_stage
         lo, hi = (float(v) for v in stage.limits_m)
         start = float(stage.position_m())
@@ -120,7 +123,7 @@ def _tare(args: argparse.Namespace) -> int:
 
     checked_path(args.rig, key="RIG", kind="file")
     _preflight(args)
-    with Rig.open(args.rig, roles=["load_cell"]) as rig:
+    with Rig.open(args.rig, roles=["load_cell"], allowed_visa_libraries=args.allow_visa_library) as rig:
         cell = rig.load_cell
         previous_zero = cell.read_state().get("zero_units")
         before = [float(cell.read_tension_N()) for _ in range(args.readings)]
@@ -181,7 +184,8 @@ def _burst(args: argparse.Namespace) -> int:
     _preflight(args)
     result = commission_burst(args.rig, session=session, x_m=None if args.x_mm is None else args.x_mm * 1e-3,
                               amplitude_V=args.amplitude, averages=args.averages, auto_range_first=args.auto_range,
-                              out=args.out, confirm=(lambda text: True) if args.yes else _ask)
+                              out=args.out, confirm=(lambda text: True) if args.yes else _ask,
+                              allowed_visa_libraries=args.allow_visa_library)
     from labstand.report.burst import burst_figure  # matplotlib only once the measurement is safe on disk
 
     burst_figure(result, result.figure)

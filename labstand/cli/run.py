@@ -7,8 +7,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from labstand.cli.common import (add_band_option, add_command, check_band, checked_path, emit_json, error_document,
-                                 one_line, positive_int)
+from labstand.cli.common import (add_band_option, add_command, add_visa_library_option, check_band, checked_path,
+                                 emit_json, error_document, one_line, positive_int)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -33,6 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--live-serve", metavar="PORT", nargs="?", const=0, type=_port,
                      help="also serve the live page on http://127.0.0.1:PORT (loopback only; default any free "
                           "port); implies --live")
+    add_visa_library_option(run)
     run.set_defaults(func=run_command)
 
     rep = add_command(
@@ -119,15 +120,20 @@ def run_command(args: argparse.Namespace) -> int:
         if session is None:
             raise ConfigError("--plan needs a SESSION file", key="--plan")
         return _plan(args, session)
+    from labstand.scan.interrupt import ignore_stop_signals
+
     live = _LiveRun(args) if args.live or args.live_serve is not None else None
     subscribers = [] if live is None else [live.page, live]
     try:
         result = run_session(session, out=args.out, resume=args.resume, assume_tension=args.assume_tension,
-                             progress=not args.quiet, subscribers=subscribers)
+                             progress=not args.quiet, subscribers=subscribers,
+                             allowed_visa_libraries=args.allow_visa_library)
     except KeyboardInterrupt as exc:
+        ignore_stop_signals()  # a further Ctrl-C must not cut the resume hint short
         live_page = None if live is None else live.close(None)
-        print("labstand run: interrupted; the drive is at 0 V and the finished points are archived"
-              + _resume_hint(exc), file=sys.stderr)
+        what = getattr(exc, "signal_name", "SIGINT")
+        print(f"labstand run: interrupted{'' if what == 'SIGINT' else f' by {what}'}; the drive is at 0 V and "
+              f"the finished points are archived" + _resume_hint(exc), file=sys.stderr)
         _emit_interrupted(args, exc, live_page)
         return 130
     except BaseException as exc:
@@ -139,7 +145,15 @@ def run_command(args: argparse.Namespace) -> int:
                 print(f"labstand run: error: {one_line(exc)}", file=sys.stderr)
                 return 1
         raise
-    report = None if args.no_report else _build_report(result.archive)
+    try:
+        report = None if args.no_report else _build_report(result.archive)
+    except KeyboardInterrupt:
+        ignore_stop_signals()
+        if live is not None:
+            live.close(None)
+        print(f"labstand run: interrupted while writing the report; the measurement is complete in "
+              f"{result.archive}; write the report with: labstand report {result.archive}", file=sys.stderr)
+        return 130
     live_page = None if live is None else live.close(report)
     if args.json:
         out = result.as_json()
@@ -162,7 +176,7 @@ def _plan(args: argparse.Namespace, session) -> int:
 
     if args.out:
         checked_path(args.out, key="--out", must_exist=False, kind="dir")
-    report = check_offline(session, output_dir=args.out)
+    report = check_offline(session, output_dir=args.out, allowed_visa_libraries=args.allow_visa_library)
     # a closed-loop session measures at its sensor point only: its own plan says what it will do
     described = session.plan.describe() if session.control is None else (
         f"{session.control.describe()}\n  estimated rig time: {report.estimated_duration_s / 60:.1f} min "
@@ -219,8 +233,8 @@ def _emit_interrupted(args: argparse.Namespace, exc: BaseException, live_page: P
 
 
 def _resume_hint(exc: BaseException) -> str:
-    directory = getattr(exc, "archive_dir", None)
-    return f"; continue with: labstand run --resume {directory}" if directory is not None else ""
+    command = getattr(exc, "resume_command", None)
+    return f"; continue with: {command}" if command else ""
 
 
 def reprocess_command(args: argparse.Namespace) -> int:

@@ -117,6 +117,7 @@ class SetIdentification:
         return {"set": self.frf_set.name, "band_Hz": list(self.band_Hz), "order": self.order,
                 "df_Hz": self.frf_set.df_Hz, "n_responses": self.frf_set.n_responses,
                 "responses": self.frf_set.response_labels(),
+                "x_m": None if x is None else [None if math.isnan(v) else float(v) for v in x],
                 "x_mm": None if x is None else [None if math.isnan(v) else 1e3 * v for v in x],
                 "frf": f"{self.frf_set.quantity} [{self.frf_set.unit_text}]",
                 "modes": [m.as_dict() for m in self.modes]}
@@ -134,7 +135,7 @@ class SourceIdentification:
         out = {"source": str(self.source.path), "kind": self.source.kind, "notes": list(self.source.notes),
                "modes": first["modes"], "band_Hz": first["band_Hz"], "order": first["order"],
                "df_Hz": first["df_Hz"], "set": first["set"], "responses": first["responses"],
-               "x_mm": first["x_mm"], "frf": first["frf"], "sets": [s.as_dict() for s in self.sets]}
+               "x_m": first["x_m"], "x_mm": first["x_mm"], "frf": first["frf"], "sets": [s.as_dict() for s in self.sets]}
         return out
 
 

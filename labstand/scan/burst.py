@@ -18,7 +18,7 @@ reported against its input range.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -31,7 +31,8 @@ from labstand.errors import ConfigError, LabstandError
 from labstand.hal.records import BurstRecord
 from labstand.hal.safety import BudgetReport
 from labstand.rig import Rig
-from labstand.scan.capabilities import Reseedable, WallClock, find_capability, find_clock, rig_is_simulated
+from labstand.scan.capabilities import (Reseedable, WallClock, find_capability, find_clock, simulated_roles,
+                                        simulation_of)
 from labstand.scan.interrupt import deferred_ctrl_c
 from labstand.scan.measure import auto_range, measure_attempt, monitor_conditioning
 from labstand.scan.plan import ScanPlan
@@ -95,7 +96,8 @@ class BurstResult:
         Vibrometer range used, m/s per V.
     monitor_tolerance : float or None
         The amplifier's monitor tolerance (relative RMS), when it tells.
-    simulated : bool
+    simulated : bool or str
+        True (simulated rig), False (real instruments) or ``"mixed"`` (as the archive records it).
     moved_from_m : float or None
         Stage position before the burst when the stage was moved, else None.
     """
@@ -107,7 +109,7 @@ class BurstResult:
     levels: tuple[ChannelLevel, ...]
     sensitivity_m_s_per_V: float
     monitor_tolerance: float | None
-    simulated: bool
+    simulated: bool | str
     moved_from_m: float | None
 
     @property
@@ -144,7 +146,7 @@ class BurstResult:
         """The text an operator reads: levels against ranges, budget, monitor, over-range, clipping, gate."""
         a, q = self.attempt, self.attempt.quality
         ex, acq = self.plan.excitation, self.plan.acquisition
-        lines = [f"burst at x = {self.x_m * 1e3:.1f} mm ({'simulated' if self.simulated else 'real'} rig): "
+        lines = [f"burst at x = {self.x_m * 1e3:.1f} mm ({ {True: 'simulated', False: 'real'}.get(self.simulated, 'mixed')} rig): "
                  f"{acq.averages} burst(s), {ex.f_start_Hz:g}-{ex.f_stop_Hz:g} Hz chirp, "
                  f"{self.budget.peak_input_V:.3g} V in, {self.budget.peak_output_V:.4g} V at the bimorph, "
                  f"capacitive current {self.budget.peak_current_A * 1e3:.3g} mA"]
@@ -194,7 +196,8 @@ def burst_plan(base: ScanPlan, *, x_m: float, tension_N: float, amplitude_V: flo
 def commission_burst(rig_path: str | Path, *, session: Session | None = None, x_m: float | None = None,
                      amplitude_V: float | None = None, averages: int | None = None, auto_range_first: bool = False,
                      out: str | Path | None = None, confirm: Callable[[str], bool] = lambda text: True,
-                     backends: Mapping[str, Callable[..., Any]] | None = None) -> BurstResult:
+                     backends: Mapping[str, Callable[..., Any]] | None = None,
+                     allowed_visa_libraries: Collection[str] = ()) -> BurstResult:
     """Fire one measurement's bursts through the whole chain and archive it as a one-point session.
 
     Parameters
@@ -216,6 +219,8 @@ def commission_burst(rig_path: str | Path, *, session: Session | None = None, x_
         Archive directory (default ``<output_dir>/<name>_burst_<UTC time>``).
     confirm : callable
         Asked with a description of what will be energized; False stops with NotConfirmedError.
+    allowed_visa_libraries : collection of str
+        VISA libraries the rig file may name besides the standard ones (the command's ``--allow-visa-library``).
 
     Raises
     ------
@@ -225,7 +230,8 @@ def commission_burst(rig_path: str | Path, *, session: Session | None = None, x_
         The operator said no (nothing moved or energized).
     """
     base = session.plan if session is not None else ScanPlan()
-    with Rig.open(rig_path, backends=backends) as rig, deferred_ctrl_c():
+    with Rig.open(rig_path, backends=backends, allowed_visa_libraries=allowed_visa_libraries) as rig, \
+            deferred_ctrl_c():
         stage = rig.scan_stage
         here = float(stage.position_m())
         target = here if x_m is None else float(x_m)
@@ -246,7 +252,8 @@ def commission_burst(rig_path: str | Path, *, session: Session | None = None, x_
                 + (f" (the stage moves from {here * 1e3:.1f} mm)" if moving else " (the stage does not move)"))
         if not confirm(text):
             raise NotConfirmedError("not confirmed: nothing was moved or energized")
-        simulated = rig_is_simulated(rig)
+        sim_roles = simulated_roles(rig)
+        simulated = simulation_of(rig.roles, sim_roles)
         clock = find_clock(rig) or WallClock()
         seedable = find_capability(rig, Reseedable)
         seed = session.seed if session is not None else None
@@ -276,7 +283,7 @@ def commission_burst(rig_path: str | Path, *, session: Session | None = None, x_
                              attempts=[attempt], selected_attempt=0)
         identities = {role: str(rig.get(role).identify()) for role in rig.roles}
         with SessionArchive.create(directory, session_config=resolved.config, rig_config=rig.config.snapshot(),
-                                   seed=seed, simulated=simulated, identities=identities,
+                                   seed=seed, simulated=simulated, simulated_roles=sim_roles, identities=identities,
                                    plan=ArchivePlan(x_m=plan.x_m, tensions_N=plan.tensions_N,
                                                     details=plan.as_dict())) as archive:
             archive.write_point(record)

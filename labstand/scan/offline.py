@@ -26,7 +26,7 @@ from __future__ import annotations
 import logging
 import os
 import shutil
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -304,7 +304,8 @@ def _control_checks(checker: "_Checker", session: Session, config: RigConfig, of
 
 
 def check_offline(session: Session, *, backends: Mapping[str, Callable[..., Any]] | None = None,
-                  output_dir: str | os.PathLike[str] | None = None) -> OfflineReport:
+                  output_dir: str | os.PathLike[str] | None = None,
+                  allowed_visa_libraries: Collection[str] = ()) -> OfflineReport:
     """Check ``session`` against its rig file and this machine without opening any instrument.
 
     Parameters
@@ -314,6 +315,8 @@ def check_offline(session: Session, *, backends: Mapping[str, Callable[..., Any]
         Extra backend factories by name (as for :func:`labstand.rig.load_rig`).
     output_dir : path, optional
         Where the archive will go (default the session's ``output_dir``), for the disk-space check.
+    allowed_visa_libraries : collection of str
+        VISA libraries the rig file may name besides the standard ones (``--allow-visa-library``).
 
     Returns
     -------
@@ -325,7 +328,7 @@ def check_offline(session: Session, *, backends: Mapping[str, Callable[..., Any]
     ConfigError
         The rig file itself is invalid (schema, unknown or broken backend): nothing else can be checked.
     """
-    config = load_rig(session.rig_path, backends=backends)
+    config = load_rig(session.rig_path, backends=backends, allowed_visa_libraries=allowed_visa_libraries)
     plan = session.plan
     context = BackendContext(rig_path=config.path, rig=config)
     built: dict[str, Any] = {}

@@ -130,10 +130,15 @@ def reprocess(source: str | Path, *, estimator: str = "H1", window: str | None =
             if block not in archive.blocks():
                 raise ConfigError("no such block in the archive", key="--block", value=block,
                                   allowed=", ".join(archive.blocks()))
-        todo = [(block, index) for block in wanted for index in sorted(archive.completed_points(block))]
+        todo = [(block, index) for block in wanted for index in archive.usable_points(block)]
         with progress.bar(total=len(todo), desc="reprocess", unit="point") as meter:
             for block, index in todo:
-                data, info = archive_point_time_data(archive, block, index)
+                try:
+                    data, info = archive_point_time_data(archive, block, index)
+                except DataFormatError as exc:  # a damaged point file: said and skipped, the others go on
+                    log.warning("skipping damaged point %d of %s: %s", index + 1, block, exc)
+                    meter.update()
+                    continue
                 est = reprocess_time_data(data, **options)  # type: ignore[arg-type]
                 out.append(ReprocessedFrf(label=f"{block}/point {index + 1}", estimate=est, block=block,
                                           point_index=index, x_m=info["x_m"], status=info["status"]))
@@ -172,6 +177,15 @@ def write_frfs(path: str | Path, frfs: list[ReprocessedFrf]) -> Path:
     H2 = np.vstack([f.estimate.H2[0] for f in frfs])
     coh = np.vstack([f.estimate.coherence[0] for f in frfs])
     labels = [f.label for f in frfs]
+    try:
+        return _write(p, f_Hz, H1, H2, coh, labels, frfs)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the FRFs: {exc.strerror or exc}", key="--out", value=str(p),
+                          allowed="a .npz or .csv file in an existing, writable folder") from exc
+
+
+def _write(p: Path, f_Hz: np.ndarray, H1: np.ndarray, H2: np.ndarray, coh: np.ndarray, labels: list[str],
+           frfs: list[ReprocessedFrf]) -> Path:
     if p.suffix.lower() == ".npz":
         from labstand.io.frfset import FrfDof, FrfSet, quantity_from_unit
         from labstand.io.npz_frf import write_npz_frfs
@@ -283,6 +297,7 @@ def reprocess_source(source: str | Path, *, estimator: str = "H1", window: str |
                 x = None if s.x_m is None else float(s.x_m[i])
                 rows.append(_row(f"{s.name}/{dof.label}", s.f_Hz, s.H[i, 0],
                                  None if s.coherence is None else s.coherence[i, 0], band, block=s.name, point=None,
+                                 x_m=None if x is None or not math.isfinite(x) else x,
                                  x_mm=None if x is None or not math.isfinite(x) else 1e3 * x, status=None,
                                  n_averages=None, df_Hz=s.df_Hz,
                                  coherence_note=None if s.coherence is not None else "the file has no coherence",
@@ -307,7 +322,8 @@ def reprocess_source(source: str | Path, *, estimator: str = "H1", window: str |
         one = est.n_averages == 1
         row = _row(frf.label, est.f_Hz, est.H[0], None if one else est.coherence[0], band, block=frf.block,
                    point=None if frf.point_index is None else frf.point_index + 1,
-                   x_mm=None if frf.x_m is None else 1e3 * frf.x_m, status=frf.status, n_averages=est.n_averages,
+                   x_m=frf.x_m, x_mm=None if frf.x_m is None else 1e3 * frf.x_m, status=frf.status,
+                   n_averages=est.n_averages,
                    df_Hz=est.df_Hz, coherence_note=ONE_AVERAGE_NOTE if one else None, **options)
         rows.append(row)
     return ReprocessResult(source=path, kind=kind, estimator=estimator, window=frfs[0].estimate.window.text,
