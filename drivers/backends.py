@@ -38,11 +38,20 @@ class DriverBackend:
         the role is named in every transport error.
     build : callable
         ``build(role, config, context, link) -> instrument``.
+    offline : bool
+        The instrument is configuration only (no link, nothing to open): ``run --plan`` may build it to
+        check the plan against it without hardware.
     """
 
     schema: Mapping[str, TableSchema]
     open_link: Callable[[Mapping[str, Any], str], Any]
     build: Callable[[str, Mapping[str, Any], BackendContext, Any], Any]
+    offline: bool = False
+
+    @property
+    def offline_roles(self) -> tuple[str, ...]:
+        """Roles this backend builds without touching hardware (see ``labstand.rig.builds_offline``)."""
+        return tuple(self.schema) if self.offline else ()
 
     def __call__(self, role: str, config: Mapping[str, Any], context: BackendContext) -> Any:
         if role not in self.schema:
@@ -196,6 +205,7 @@ trek50_750 = DriverBackend(
     })},
     open_link=lambda c, role: None,
     build=_build_trek,
+    offline=True,
 )
 
 

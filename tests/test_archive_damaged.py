@@ -80,7 +80,7 @@ def test_export_skips_and_lists_a_damaged_point(tmp_path, capsys):
     assert [d["point"] for d in doc["skipped_points"]] == [1] and "point_000.h5" in doc["skipped_points"][0]["file"]
     assert "skipped damaged point 1 of T10p50N" in captured.err
     header = (tmp_path / "csv" / "frf_T10p50N.csv").read_text().splitlines()[0]
-    assert "p000_" not in header and "p001_H1_re_m_per_s_per_V" in header
+    assert "point_1_" not in header and "point_2_H1_re_m_per_s_per_V" in header
 
 
 def test_fit_skips_and_lists_a_damaged_point(tmp_path, capsys, monkeypatch):

@@ -22,9 +22,12 @@ digits; the ordinates exactly in binary 58b (the default), to 12 significant dig
 
 CSV layout written by :func:`export_csv`
 ----------------------------------------
-- ``frf_<block>.csv``: ``f_Hz`` then per point ``p<iii>_<H>_re_m_per_s_per_V``, ``p<iii>_<H>_im_m_per_s_per_V``
-  (or ``_mag_m_per_s_per_V`` / ``_phase_rad``) and ``p<iii>_coherence``; floats in shortest round-trip form.
-- ``points.csv``: one row per finished point of every exported block (status, retries, x, tensions …).
+- ``frf_<block>.csv``: ``f_Hz`` then per point ``point_<n>_<H>_re_m_per_s_per_V``,
+  ``point_<n>_<H>_im_m_per_s_per_V`` (or ``_mag_m_per_s_per_V`` / ``_phase_rad``) and ``point_<n>_coherence``,
+  ``n`` the 1-based point number (the labels of the archive's FRF sets, ``point 8``); floats in shortest
+  round-trip form.
+- ``points.csv``: one row per finished point of every exported block (1-based ``point`` beside the archive's
+  0-based ``point_index``, status, retries, x, tensions …).
 """
 
 from __future__ import annotations
@@ -61,9 +64,14 @@ UFF_DIR_PLUS_Z = 3
 CSV_FORMS: tuple[str, ...] = ("reim", "magphase")
 
 POINTS_COLUMNS: tuple[str, ...] = (
-    "block", "tension_nominal_N", "point_index", "x_m", "status", "reason", "retries", "min_coherence",
+    "block", "tension_nominal_N", "point", "point_index", "x_m", "status", "reason", "retries", "min_coherence",
     "tension_before_N", "tension_after_N", "vibrometer_range_m_s_per_V", "started_utc", "finished_utc",
 )
+
+
+def point_column(point_index: int) -> str:
+    """A point's name in CSV column headers: ``point_8`` for point_index 7 (1-based, as people number them)."""
+    return f"point_{point_index + 1}"
 
 
 def node_number(point_index: int) -> int:
@@ -149,19 +157,20 @@ def uff_datasets(archive: SessionArchive, *, estimator: str = "H1", blocks: Sequ
             raise DataFormatError(f"{archive.directory}: block {block} frequency axis is not evenly spaced; "
                                   f"UFF 58 even abscissa needs equal steps")
         for row, attrs in enumerate(rows):
+            point = int(attrs["point_index"]) + 1  # 1-based in the ID lines, as the UFF node number is
             for kind, data in (("FRF", matrix.H[row]), ("coherence", matrix.coherence[row])):
                 if kind == "coherence" and not include_coherence:
                     continue
                 if not np.all(np.isfinite(data)):
                     # pyuff silently writes NaN as 0: refuse rather than export a fake zero.
-                    raise DataFormatError(f"{archive.directory}: block {block} point {attrs['point_index']} {kind} has "
+                    raise DataFormatError(f"{archive.directory}: block {block} point {point} {kind} has "
                                           f"non-finite values above {matrix.f_Hz[0]:g} Hz; pass band_Hz (--band) "
                                           f"to export a finite band")
                 frf = kind == "FRF"
                 dset = pyuff.prepare_58(
                     binary=int(binary),
                     id1=f"{estimator} velocity per {attrs['reference']}" if frf else f"coherence for {estimator}",
-                    id2=f"{block} T={attrs['tension_nominal_N']:g} N point {attrs['point_index']} x={attrs['x_m']:.6f} m",
+                    id2=f"{block} T={attrs['tension_nominal_N']:g} N point {point} x={attrs['x_m']:.6f} m",
                     id3=f"status {attrs['status']} retries {attrs['retries']} min_coherence {attrs['min_coherence']:.4f}",
                     id4=f"session {archive.directory.name} started {created}",
                     id5=f"labstand {__version__}",
@@ -265,7 +274,8 @@ def export_csv(archive: SessionArchive, directory: str | Path, *, estimator: str
         header = ["f_Hz"]
         columns = [matrix.f_Hz]
         for row, attrs in enumerate(rows):
-            tag = f"p{int(attrs['point_index']):03d}_{estimator}"
+            column = point_column(int(attrs["point_index"]))
+            tag = f"{column}_{estimator}"
             H = matrix.H[row]
             if form == "reim":
                 header += [f"{tag}_re_m_per_s_per_V", f"{tag}_im_m_per_s_per_V"]
@@ -273,13 +283,14 @@ def export_csv(archive: SessionArchive, directory: str | Path, *, estimator: str
             else:
                 header += [f"{tag}_mag_m_per_s_per_V", f"{tag}_phase_rad"]
                 columns += [np.abs(H), np.angle(H)]
-            header.append(f"p{int(attrs['point_index']):03d}_coherence")
+            header.append(f"{column}_coherence")
             columns.append(matrix.coherence[row])
         path = directory / f"frf_{block}.csv"
         write_bytes_atomic(path, _csv_bytes(header, zip(*[c.tolist() for c in columns])))
         written.append(path)
         for summary in archive.point_summaries(block):
-            point_rows.append([summary[name] for name in POINTS_COLUMNS])
+            row = {**summary, "point": int(summary["point_index"]) + 1}
+            point_rows.append([row[name] for name in POINTS_COLUMNS])
     path = directory / "points.csv"
     write_bytes_atomic(path, _csv_bytes(POINTS_COLUMNS, point_rows))
     written.append(path)

@@ -25,7 +25,7 @@ import sys
 import traceback
 from collections.abc import Iterator, Sequence
 
-from labstand import __version__
+from labstand import __version__, progress
 from labstand.cli.common import (EXIT_BROKEN_PIPE, EXIT_ERROR, EXIT_INTERRUPTED, EXIT_USAGE, Parser, UsageError,
                                  error_document, global_options, merge_global_options, normalise_band_syntax,
                                  one_line)
@@ -47,6 +47,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "convergence": ("labstand.cli.model", "first modes for 32 ... 1024 elements"),
     "resources": ("labstand.cli.rig", "list VISA resources and serial ports"),
     "preflight": ("labstand.cli.rig", "identify every instrument of a rig file; nothing moves"),
+    "jog": ("labstand.cli.commission", "move the scan stage: home, to a position or by a step"),
+    "tare": ("labstand.cli.commission", "zero the load cell and optionally write the zero to the rig file"),
+    "burst": ("labstand.cli.commission", "one test measurement through the whole chain, with its traces"),
+    "init": ("labstand.cli.examples", "write the example sessions and rig files into a lab folder"),
 }
 
 
@@ -149,7 +153,8 @@ def _stop_signals_interrupt() -> Iterator[None]:
 
 def _run(args: argparse.Namespace) -> int:
     try:
-        code = int(args.func(args) or 0)
+        with progress.enabled(not args.quiet):
+            code = int(args.func(args) or 0)
         sys.stdout.flush()              # a closed pipe shows here, inside the handler, not at exit
         return code
     except BrokenPipeError:

@@ -174,7 +174,7 @@ def _fit_table(args) -> int:
     result = fit_frequency_table(entries, free=free, calibrate_on=args.calibrate_on, n_elements=n_elements,
                                  design=design)
     if args.json:
-        emit_json(args, result.as_dict())
+        emit_json(args, result.as_dict(), command="fit.frequencies")
         return 0
     cal = ", ".join(f"{t:g}" for t in result.calibrate_on_N)
     air = result.design.air_density_kg_m3

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
+from typing import Any
 
 from labstand.cli.common import (add_band_option, add_command, add_visa_library_option, check_band, checked_path,
-                                 emit_json, positive_int)
+                                 emit_json, error_document, one_line, positive_int)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -118,15 +120,7 @@ def run_command(args: argparse.Namespace) -> int:
     if args.plan:
         if session is None:
             raise ConfigError("--plan needs a SESSION file", key="--plan")
-        if session.control is not None:
-            print(session.control.describe())
-            return 0
-        from labstand.scan.leakage import leakage_summary
-
-        print(session.plan.describe())
-        for line in leakage_summary(session.plan):
-            print(line)
-        return 0
+        return _plan(args, session)
     from labstand.scan.interrupt import ignore_stop_signals
 
     live = _LiveRun(args) if args.live or args.live_serve is not None else None
@@ -137,18 +131,20 @@ def run_command(args: argparse.Namespace) -> int:
                              allowed_visa_libraries=args.allow_visa_library)
     except KeyboardInterrupt as exc:
         ignore_stop_signals()  # a further Ctrl-C must not cut the resume hint short
-        if live is not None:
-            live.close(None)
+        live_page = None if live is None else live.close(None)
         what = getattr(exc, "signal_name", "SIGINT")
         print(f"labstand run: interrupted{'' if what == 'SIGINT' else f' by {what}'}; the drive is at 0 V and "
               f"the finished points are archived" + _resume_hint(exc), file=sys.stderr)
+        _emit_interrupted(args, exc, live_page)
         return 130
     except BaseException as exc:
-        if live is not None:
-            live.close(None)
+        live_page = None if live is None else live.close(None)
         hint = _resume_hint(exc)
         if hint and isinstance(exc, LabstandError):
             print(f"labstand run: stopped, the drive is at 0 V{hint}", file=sys.stderr)
+            if args.json and _emit_interrupted(args, exc, live_page):
+                print(f"labstand run: error: {one_line(exc)}", file=sys.stderr)
+                return 1
         raise
     try:
         report = None if args.no_report else _build_report(result.archive)
@@ -163,6 +159,7 @@ def run_command(args: argparse.Namespace) -> int:
     if args.json:
         out = result.as_json()
         out["report"] = None if report is None else str(report)
+        out["error"] = None
         out["live"] = None if live_page is None else str(live_page)
         emit_json(args, out)
     else:
@@ -171,6 +168,43 @@ def run_command(args: argparse.Namespace) -> int:
             print(f"report: {report}")
         if live_page is not None:
             print(f"live page: {live_page}")
+    return 0
+
+
+def _plan(args: argparse.Namespace, session) -> int:
+    """``run --plan``: the plan and every check that needs no hardware; exit 1 on the first problem."""
+    from labstand.scan.offline import check_offline
+
+    if args.out:
+        checked_path(args.out, key="--out", must_exist=False, kind="dir")
+    report = check_offline(session, output_dir=args.out, allowed_visa_libraries=args.allow_visa_library)
+    # a closed-loop session measures at its sensor point only: its own plan says what it will do
+    described = session.plan.describe() if session.control is None else (
+        f"{session.control.describe()}\n  estimated rig time: {report.estimated_duration_s / 60:.1f} min "
+        f"({len(session.control.tests()) * len(session.plan.tensions_N)} tests if none is repeated)")
+    leakage = []
+    if session.control is None:  # the record length the nominal model's slowest in-band mode needs
+        from labstand.scan.leakage import leakage_summary, slowest_modes
+
+        described = "\n".join([described, *leakage_summary(session.plan)])
+        leakage = [dataclasses.asdict(m) for m in slowest_modes(session.plan)]
+    if not report.ok:
+        if not args.json:
+            print(described)
+            print(report.describe())
+        raise report.error()
+    if args.json:
+        control = session.control
+        emit_json(args, {"session": str(session.path), "rig": str(session.rig_path), "ok": report.ok,
+                         "plan": session.plan.as_dict(),
+                         "control": None if control is None else
+                         {**control.as_table(), "tests": [t.as_dict() for t in control.tests()]},
+                         "checks": [c.as_dict() for c in report.checks],
+                         "estimated_duration_s": report.estimated_duration_s, "leakage": leakage},
+                   command="run.plan")
+    else:
+        print(described)
+        print(report.describe())
     return 0
 
 
@@ -188,6 +222,22 @@ def _build_report(archive_dir) -> Path | None:
         print(f"labstand run: the report could not be built ({type(exc).__name__}: {exc}); the archive is "
               f"complete: retry with  labstand report {archive_dir}", file=sys.stderr)
         return None
+
+
+def _emit_interrupted(args: argparse.Namespace, exc: BaseException, live_page: Path | None) -> bool:
+    """Under --json, the summary of a run that stopped (what is archived, and why it stopped), so a
+    script learns as much from an interrupted run as from a finished one. False if there is no archive."""
+    directory = getattr(exc, "archive_dir", None)
+    if not args.json or directory is None:
+        return False
+    from labstand.scan.runner import stopped_result
+
+    out = stopped_result(directory).as_json()
+    out["report"] = None
+    out["live"] = None if live_page is None else str(live_page)
+    out["error"] = error_document(exc, command="run")["error"]
+    emit_json(args, out)
+    return True
 
 
 def _resume_hint(exc: BaseException) -> str:
@@ -215,7 +265,7 @@ def reprocess_command(args: argparse.Namespace) -> int:
     for note in result.notes:
         print(f"  {note}")
     for row in result.rows:
-        peaks = ", ".join(f"{p['f_Hz']:g} Hz" + ("" if p["coherence"] is None else f" (coh {p['coherence']:.3f})")
+        peaks = ", ".join(f"{p['frequency_Hz']:g} Hz" + ("" if p["coherence"] is None else f" (coh {p['coherence']:.3f})")
                           for p in row["peaks"]) or "none"
         where = "" if row["x_mm"] is None else f" x = {row['x_mm']:.1f} mm"
         coh = row["coherence_note"] or ("min coherence —" if row["min_coherence"] is None else

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from labstand import progress
 from labstand.archive import FRF_REFERENCES, ArchiveError, SessionArchive
 from labstand.errors import ConfigError, DataFormatError
 from labstand.io.frfset import FrfSet
@@ -94,6 +95,34 @@ def input_scale_for(reference: str, rig_config: Mapping[str, Any]) -> float:
     raise DataFormatError(f"unknown FRF reference {reference!r}; expected one of {', '.join(FRF_REFERENCES)}")
 
 
+def _ranges(numbers: Sequence[int]) -> str:
+    """``[1, 2, 3, 7]`` -> ``'1-3, 7'``."""
+    runs: list[list[int]] = []
+    for n in numbers:
+        if runs and n == runs[-1][-1] + 1:
+            runs[-1].append(n)
+        else:
+            runs.append([n])
+    return ", ".join(f"{r[0]}" if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in runs)
+
+
+def _warn_missing_points(frf_set: FrfSet) -> None:
+    """An archive block that stopped early (Ctrl-C, a fault, a kill) is fitted on what it has, but says so."""
+    meta = frf_set.metadata
+    missing = meta.get("missing_points") or ()
+    if missing:
+        planned = meta.get("planned_points")
+        archive = ", ".join(str(p) for p in frf_set.source)
+        log.warning("%s block %s: %d of %s points missing (archive status %s): points %s; the fit uses the others "
+                    "(continue the measurement with: labstand run --resume %s)", archive, frf_set.name,
+                    len(missing), planned, meta.get("archive_status"), _ranges(missing), archive)
+
+
+#: The fit's progress stages: FRFs read, modes identified, modal-data stage, FRF stage.
+FIT_STAGES = 4
+
+
+@progress.stages("fit", total=FIT_STAGES)
 def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
                 free: Sequence[str] | str = DEFAULT_FREE, band_Hz: tuple[float, float] = DEFAULT_BAND_HZ,
                 estimator: str = "H1", tension_prior: TensionPrior | str | None = None,
@@ -130,13 +159,15 @@ def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
         frf_set = archive.frf_set(block, estimator=estimator)
     except ArchiveError as exc:
         raise DataFormatError(f"{directory}: block {block} has no point with a usable FRF ({exc})") from None
-    fit = fit_frf_set(frf_set, free=free, band_Hz=band_Hz, tension_prior=tension_prior, design=design,
-                      n_averages=n_averages, **kwargs)
+    # undecorated: its stages tick this function's bar
+    fit = fit_frf_set.__wrapped__(frf_set, free=free, band_Hz=band_Hz,  # type: ignore[attr-defined]
+                                  tension_prior=tension_prior, design=design, n_averages=n_averages, **kwargs)
     # a damaged point file was left out of the block's FRFs with a warning: the result lists it
     skipped = tuple(d.as_dict() for d in archive.damaged_points() if d.block == block)
     return dataclasses.replace(fit, skipped_points=skipped)
 
 
+@progress.stages("fit", total=FIT_STAGES)
 def fit_frf_set(frf_set: FrfSet, *, free: Sequence[str] | str = DEFAULT_FREE,
                 band_Hz: tuple[float, float] = DEFAULT_BAND_HZ, tension_prior: TensionPrior | str | None = None,
                 design: StripDesign | None = None, n_averages: int | None = None, tension_N: float | None = None,
@@ -160,6 +191,7 @@ def fit_frf_set(frf_set: FrfSet, *, free: Sequence[str] | str = DEFAULT_FREE,
         If the FRFs are not per volt, have no positions, or say nothing of their response quantity.
     """
     where = frf_set.where
+    _warn_missing_points(frf_set)
     if frf_set.x_m is None or not np.all(np.isfinite(frf_set.x_m)):
         raise ConfigError(f"{where}: the FRFs have no position for every response; give them from the file's "
                           "geometry (UFF 15/2411), '# x_mm:' in a CSV, or --x-mm", key="--x-mm")
@@ -192,6 +224,7 @@ def fit_frf_set(frf_set: FrfSet, *, free: Sequence[str] | str = DEFAULT_FREE,
     n_avg = n_averages or meta.get("n_averages")
     H, coherence = mobility.matrix(0)
     log.info("fitting %s: %d points, reference %s (x%g), n_averages %s", where, H.shape[0], reference, scale, n_avg)
+    progress.advance("identifying modes")
     result = fit_frfs(mobility.f_Hz, mobility.x_m, H, coherence=coherence, design=nominal, free=free,
                       band_Hz=band_Hz, drive="amplifier", amplifier_gain=scale, n_averages=n_avg,
                       tension_prior=tension_prior, **kwargs)

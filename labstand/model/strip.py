@@ -272,13 +272,14 @@ class StripModel:
 
     def _direct_displacement(self, Phi_x: np.ndarray, s: np.ndarray) -> np.ndarray:
         # cubic splines overlap only with their three neighbours (a double knot shortens supports,
-        # it never lengthens them), but take the band from the matrices rather than assume it. The
-        # air's operator is dense but of low rank: (A + G^T E G)^-1 b by the Woodbury identity, with
-        # the banded A solved for b and G^T together at each frequency.
+        # it never lengthens them), but take the band from the matrices rather than assume it
+        # (row/col, not coo.coords: scipy < 1.13 has no coords on coo_matrix). The air's operator is
+        # dense but of low rank: (A + G^T E G)^-1 b by the Woodbury identity, with the banded A solved
+        # for b and G^T together at each frequency.
         mass, damping = self.matrices.banded_parts()
         air = self.matrices.air
-        u = max(int(np.abs(np.subtract(*m.tocoo().coords)).max()) for m in
-                (self.matrices.stiffness, mass, damping))
+        u = max(int(np.abs(c.row - c.col).max()) for c in
+                (m.tocoo() for m in (self.matrices.stiffness, mass, damping)))
         Kb = self._banded(self.matrices.stiffness, u)
         Mb = self._banded(mass, u)
         Cb = self._banded(damping, u)

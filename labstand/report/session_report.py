@@ -25,6 +25,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from labstand import progress
 from labstand.archive import ArchiveError, FrfMatrix, SessionArchive
 from labstand.archive.frames import gate_metric, gate_threshold
 from labstand.archive.session import stack_frfs
@@ -519,34 +520,52 @@ def build_report(archive_dir: str | os.PathLike[str], out_dir: str | os.PathLike
     out = Path(out_dir) if out_dir is not None else Path(archive_dir) / "report"
     out.mkdir(parents=True, exist_ok=True)
     page = Page(title=f"labstand session report: {Path(archive_dir).resolve().name}")
-    with Renderer(workers) as renderer:
-        if is_closed_loop(archive):
+    blocks = list(archive.blocks())
+    closed_loop = is_closed_loop(archive)
+    # one step per block section, one per block's fit and model comparison, one for the figures
+    steps = 1 if closed_loop else 2 * len(blocks) + 1
+    with progress.bar(total=steps, desc="report", unit="part") as meter, Renderer(workers) as renderer:
+        if closed_loop:
             # a closed-loop session measures no scan points: its own section instead of the scan's
+            meter.set_postfix_str("closed loop")
             _header(page, archive)
             add_closed_loop_section(page, archive, renderer)
-            return page.write(out / REPORT_FILE)
+            path = page.write(out / REPORT_FILE)
+            meter.update()
+            return path
         # the slow jobs first, so that the workers run them while this process draws up the rest
-        blocks = [b for b in archive.blocks()]
         fits = {b: renderer.submit(optional.fit_block, archive.directory, b) if fit_model and
                 archive.point_summaries(b) else None for b in blocks}
         control = renderer.submit(control_fragment, archive.directory, n_elements)
         _header(page, archive)
         deferred = []
         for block in blocks:
+            meter.set_postfix_str(block)
             d = _block_section(page, archive, block, renderer, point_x_m=point_x_m, estimator=estimator,
                                n_elements=n_elements, f_max_Hz=f_max_Hz, fit=fits[block])
             if d is not None:
                 deferred.append(d)
+            meter.update()
         sweep_slot: Future = Future()
         page.fragment(sweep_slot)
         _tension_section(page, archive, renderer)
         _status_section(page, archive, renderer)
         page.fragment(control)
-        results = [r for r in (_finish_block(archive, d, renderer, n_elements) for d in deferred) if r is not None]
+        results = []
+        for d in deferred:
+            meter.set_postfix_str(f"{d.block}: fit and model" if d.fit is not None else f"{d.block}: model")
+            result = _finish_block(archive, d, renderer, n_elements)
+            if result is not None:
+                results.append(result)
+            meter.update()
+        meter.update(len(blocks) - len(deferred))  # blocks without points have nothing to finish
         sweep = Page(title="")
         _sweep_section(sweep, results, archive.metadata.session_config, renderer)
         sweep_slot.set_result(fragment_of(sweep))
-        return page.write(out / REPORT_FILE)
+        meter.set_postfix_str("figures")
+        path = page.write(out / REPORT_FILE)
+        meter.update()
+        return path
 
 
 def control_fragment(archive_dir: Path, n_elements: int) -> Fragment:

@@ -21,7 +21,7 @@ the paper's initial condition needs a rig that can set one (the simulated rig).
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -58,6 +58,8 @@ FIT_DELAY_S = 0.01
 RANGE_HEADROOM_V = 5.0
 #: Coarser ranges tried when a test over-ranges or clips.
 MAX_RANGE_RETRIES = 3
+#: Bytes a loop run keeps per sample: velocity, drive monitor, command and excitation (float64), closed (bool).
+LOOP_RUN_BYTES_PER_SAMPLE = 4 * 8 + 1
 
 
 class ControlLoopStopped(InstrumentError):
@@ -138,8 +140,99 @@ def _excitation_key(test: LoopTest) -> str | None:
     return {"burst": f"burst{test.mode}", "chirp": "chirp"}.get(test.excitation)
 
 
+def block_programs(session: Session, tension_N: float) -> list[tuple[LoopTest, Program, int]]:
+    """What one block at ``tension_N`` plays: per test its loop program and how many runs it makes."""
+    control = session.control
+    assert control is not None
+    waves = excitations(control, session.plan.excitation, design_model(control, tension_N))
+    out = []
+    for test in control.tests():
+        key = _excitation_key(test)
+        runs = control.frf.averages if test.kind == "frf" else 1
+        out.append((test, program_for(test, control, waves.get(key) if key else None), runs))
+    return out
+
+
+def check_loop_daq(daq: Any, file: str) -> None:
+    """The DAQ can close a loop (hardware-timed single point); ConfigError if not."""
+    if not isinstance(daq, ClosedLoopAcquisition):
+        raise ConfigError("this rig's DAQ cannot run a closed loop (it needs hardware-timed single point)",
+                          file=file, key="control", value=type(daq).__name__,
+                          allowed="a DAQ backend with run_loop: nidaq or sim")
+
+
+def loop_limits(control: ControlPlan, budget: Any, file: str) -> LoopLimits:
+    """The watchdog's limits from the amplifier's voltage budget and ``control.max_command_V``.
+
+    Raises
+    ------
+    SafetyLimitError
+        No budget (no limit can be derived: never 'unlimited'), or a command limit beyond it.
+    """
+    if budget is None:
+        raise SafetyLimitError("the amplifier declares no voltage budget, so no loop limit can be derived from it; "
+                               "nothing is energized")
+    try:
+        return LoopLimits.from_budget(budget, control.fs_Hz, control.max_command_V,
+                                      max_late_samples=control.max_late_samples)
+    except SafetyLimitError as exc:
+        raise SafetyLimitError(f"{file}: key 'control.max_command_V': {exc}") from exc
+
+
+def check_loop_rate(control: ControlPlan, amplifier_gain: float, low_pass: LowPassSpec | None, file: str) -> None:
+    """The loop rate suits the anti-alias filter (its cutoff below the loop's Nyquist frequency)."""
+    try:
+        SignalChain(fs_Hz=control.fs_Hz, amplifier_gain=float(amplifier_gain), low_pass=low_pass)
+    except ConfigError as exc:
+        raise ConfigError(f"the loop rate does not suit the rig's anti-alias filter: {exc.reason}", file=file,
+                          key="control.fs_Hz", value=control.fs_Hz, allowed=exc.allowed) from exc
+
+
+def check_vibrometer_range(control: ControlPlan, ranges_m_s_per_V: Any, file: str) -> None:
+    """A fixed ``control.vibrometer_range_mm_s_per_V`` is one of the vibrometer's ranges (none fixed: nothing)."""
+    if control.vibrometer_range_mm_s_per_V is None:
+        return
+    wanted = control.vibrometer_range_mm_s_per_V * 1e-3
+    ranges = [float(r) for r in ranges_m_s_per_V]
+    if not any(abs(r - wanted) <= 1e-6 * wanted for r in ranges):
+        raise ConfigError("the vibrometer has no such range", file=file, key="control.vibrometer_range_mm_s_per_V",
+                          value=control.vibrometer_range_mm_s_per_V,
+                          allowed=", ".join(f"{r * 1e3:g}" for r in ranges) + " mm/s/V")
+
+
+def check_initial_condition(control: ControlPlan, initial: InitialCondition | None, file: str) -> None:
+    """The paper's initial condition is asked for only of a rig that can set one (a simulated strip)."""
+    if control.ring_down.initial_condition and initial is None:
+        raise ConfigError("the paper's initial condition w(0) = sin(3 pi x/L)/256 can only be set on a simulated "
+                          "strip; on the stand excite with bursts", file=file,
+                          key="control.ring_down.initial_condition", value=True, allowed="false on this rig")
+
+
+def check_excitations(session: Session, limits: LoopLimits, check_drive: Callable[[np.ndarray, float], Any],
+                      file: str) -> float:
+    """Every waveform of every block's tests within the loop's command limit and through ``check_drive``
+    (the amplifier's voltage budget). Returns the largest peak [V at the amplifier input]."""
+    control = session.control
+    assert control is not None
+    largest = 0.0
+    for tension in session.plan.tensions_N:
+        for key, wave in excitations(control, session.plan.excitation, design_model(control, tension)).items():
+            table = "control.ring_down.amplitude_V" if key.startswith("burst") else "excitation.amplitude_V"
+            peak = float(np.max(np.abs(wave)))
+            if peak > limits.max_command_V:
+                raise SafetyLimitError(f"{file}: key '{table}': the {key} peaks at {peak:.4g} V, above the loop's "
+                                       f"command limit {limits.max_command_V:.4g} V")
+            try:
+                check_drive(wave, control.fs_Hz)
+            except SafetyLimitError as exc:
+                raise SafetyLimitError(f"{file}: key '{table}': {exc}") from exc
+            largest = max(largest, peak)
+    return largest
+
+
 def check_control(rig: Any, session: Session) -> ControlCheck:
-    """Everything a closed-loop session needs from the rig, checked before anything moves or is energized.
+    """Everything a closed-loop session needs from the rig, checked before anything moves or is energized
+    (``labstand run --plan`` makes the same checks with what is known offline: labstand.scan.offline).
 
     Raises
     ------
@@ -152,48 +245,15 @@ def check_control(rig: Any, session: Session) -> ControlCheck:
     control = session.control
     assert control is not None
     file = str(session.path or "<session>")
-    if not isinstance(rig.daq, ClosedLoopAcquisition):
-        raise ConfigError("this rig's DAQ cannot run a closed loop (it needs hardware-timed single point)",
-                          file=file, key="control", value=type(rig.daq).__name__,
-                          allowed="a DAQ backend with run_loop: nidaq or sim")
-    budget = getattr(rig.amplifier, "budget", None)
-    if budget is None:
-        raise SafetyLimitError("the amplifier declares no voltage budget, so no loop limit can be derived from it; "
-                               "nothing is energized")
-    try:
-        limits = LoopLimits.from_budget(budget, control.fs_Hz, control.max_command_V,
-                                        max_late_samples=control.max_late_samples)
-    except SafetyLimitError as exc:
-        raise SafetyLimitError(f"{file}: key 'control.max_command_V': {exc}") from exc
+    check_loop_daq(rig.daq, file)
+    limits = loop_limits(control, getattr(rig.amplifier, "budget", None), file)
     low_pass = conditioning_low_pass(rig, "velocity")  # the anti-alias filter the controller sees
-    try:
-        SignalChain(fs_Hz=control.fs_Hz, amplifier_gain=float(rig.amplifier.gain), low_pass=low_pass)
-    except ConfigError as exc:
-        raise ConfigError(f"the loop rate does not suit the rig's anti-alias filter: {exc}", file=file,
-                          key="control.fs_Hz", value=control.fs_Hz, allowed=exc.allowed) from exc
+    check_loop_rate(control, float(rig.amplifier.gain), low_pass, file)
     if control.vibrometer_range_mm_s_per_V is not None:
-        wanted = control.vibrometer_range_mm_s_per_V * 1e-3
-        ranges = [float(r) for r in rig.vibrometer.available_ranges()]
-        if not any(abs(r - wanted) <= 1e-6 * wanted for r in ranges):
-            raise ConfigError("the vibrometer has no such range", file=file, key="control.vibrometer_range_mm_s_per_V",
-                              value=control.vibrometer_range_mm_s_per_V,
-                              allowed=", ".join(f"{r * 1e3:g}" for r in ranges) + " mm/s/V")
+        check_vibrometer_range(control, rig.vibrometer.available_ranges(), file)
     initial = find_capability(rig, InitialCondition)
-    if control.ring_down.initial_condition and initial is None:
-        raise ConfigError("the paper's initial condition w(0) = sin(3 pi x/L)/256 can only be set on a simulated "
-                          "strip; on the stand excite with bursts", file=file,
-                          key="control.ring_down.initial_condition", value=True, allowed="false on this rig")
-    for tension in session.plan.tensions_N:
-        for key, wave in excitations(control, session.plan.excitation, design_model(control, tension)).items():
-            table = "control.ring_down.amplitude_V" if key.startswith("burst") else "excitation.amplitude_V"
-            peak = float(np.max(np.abs(wave)))
-            if peak > limits.max_command_V:
-                raise SafetyLimitError(f"{file}: key '{table}': the {key} peaks at {peak:.4g} V, above the loop's "
-                                       f"command limit {limits.max_command_V:.4g} V")
-            try:
-                rig.check_drive(wave, control.fs_Hz)
-            except SafetyLimitError as exc:
-                raise SafetyLimitError(f"{file}: key '{table}': {exc}") from exc
+    check_initial_condition(control, initial, file)
+    check_excitations(session, limits, rig.check_drive, file)
     log.info("closed loop checked: %s", limits.describe())
     return ControlCheck(limits=limits, amplifier_gain=float(rig.amplifier.gain), low_pass=low_pass,
                         initial_condition=initial)

@@ -147,9 +147,12 @@ def auto_range(rig: Any, plan: ScanPlan) -> tuple[float, int]:
 
 
 def acquire_bursts(rig: Any, plan: ScanPlan, command_V: np.ndarray, sensitivity_m_s_per_V: float,
-                   averages: int | None = None) -> BurstSet:
+                   averages: int | None = None, *,
+                   on_burst: Callable[[BurstRecord], None] | None = None) -> BurstSet:
     """Fire ``averages`` bursts (default the plan's) of the loaded ``command_V`` and convert them
-    (velocity volts -> m/s)."""
+    (velocity volts -> m/s).
+
+    ``on_burst`` sees every raw record as acquired (channel ranges and clipping included)."""
     n_b = plan.acquisition.averages if averages is None else int(averages)
     n = int(np.asarray(command_V).size)
     cmd = np.empty((n_b, n))
@@ -163,6 +166,8 @@ def acquire_bursts(rig: Any, plan: ScanPlan, command_V: np.ndarray, sensitivity_
     conditioned_like_monitor = monitor_conditioning(rig, plan.acquisition.fs_Hz)
     for b in range(n_b):
         record = fire_burst(rig, plan, n)
+        if on_burst is not None:
+            on_burst(record)
         over.append(bool(rig.vibrometer.overrange()))
         clipped.update(c.name for c in record.channels if c.clipped)
         # the acquired loop-back of the source output, when the DAQ has one, is the truer command
@@ -179,8 +184,9 @@ def acquire_bursts(rig: Any, plan: ScanPlan, command_V: np.ndarray, sensitivity_
 
 
 def conditioning_low_pass(rig: Any, channel: str) -> LowPassSpec | None:
-    """The analog low-pass the rig file's ``[conditioning]`` puts on ``channel``, or None."""
-    config = getattr(rig, "config", None)
+    """The analog low-pass the rig file's ``[conditioning]`` puts on ``channel``, or None (``rig``: an
+    opened Rig, or the RigConfig a rig file loads to)."""
+    config = getattr(rig, "config", rig)
     conditioning = getattr(config, "conditioning", None)
     if not conditioning or channel not in conditioning["channels"]:
         return None
@@ -330,16 +336,18 @@ def linearity_check(rig: Any, plan: ScanPlan, frf: FrfData, sensitivity_m_s_per_
 
 def measure_attempt(rig: Any, plan: ScanPlan, tension_nominal_N: float, command_V: np.ndarray,
                     sensitivity_m_s_per_V: float, ranging_bursts: int, averages: int | None = None,
-                    drive_scale: float = 1.0) -> Attempt:
+                    drive_scale: float = 1.0, *,
+                    on_burst: Callable[[BurstRecord], None] | None = None) -> Attempt:
     """One attempt at the current position: tension, bursts, tension, FRF, leakage, linearity, gate.
 
     ``command_V`` is the loaded drive (the plan's times ``drive_scale``); ``averages`` its bursts
-    (default the plan's). The source holds ``command_V`` again when this returns.
+    (default the plan's). The source holds ``command_V`` again when this returns. ``on_burst``: see
+    :func:`acquire_bursts`.
     """
     started = utc_now()
     n_avg = plan.acquisition.averages if averages is None else int(averages)
     tension_before = _tension(rig)
-    bursts = acquire_bursts(rig, plan, command_V, sensitivity_m_s_per_V, n_avg)
+    bursts = acquire_bursts(rig, plan, command_V, sensitivity_m_s_per_V, n_avg, on_burst=on_burst)
     tension_after = _tension(rig)
     scale = monitor_to_input_scale(rig)
     est = estimate_frf(frf_records(plan, bursts.drive_monitor_V * scale), frf_records(plan, bursts.velocity_m_s),

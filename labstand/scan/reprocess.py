@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from labstand import progress
 from labstand.errors import ConfigError, DataFormatError
 from labstand.io import TimeData, read_csv_records, read_npy_records, read_uff_time
 from labstand.signals.frf import FRFEstimate
@@ -37,7 +38,8 @@ class ReprocessedFrf:
     Attributes
     ----------
     label : str
-        ``'T10p50N/p007'`` for archive points, the channel name otherwise.
+        ``'T10p50N/point 8'`` for archive points (1-based, as the archive's FRF sets label them: the eighth
+        point), the channel name otherwise.
     estimate : FRFEstimate
         The estimate (one response channel).
     block : str or None
@@ -137,15 +139,19 @@ def reprocess(source: str | Path, *, estimator: str = "H1", window: str | None =
             if block not in archive.blocks():
                 raise ConfigError("no such block in the archive", key="--block", value=block,
                                   allowed=", ".join(archive.blocks()))
-            for index in archive.usable_points(block):
+        todo = [(block, index) for block in wanted for index in archive.usable_points(block)]
+        with progress.bar(total=len(todo), desc="reprocess", unit="point") as meter:
+            for block, index in todo:
                 try:
                     data, info = archive_point_time_data(archive, block, index)
                 except DataFormatError as exc:  # a damaged point file: said and skipped, the others go on
                     log.warning("skipping damaged point %d of %s: %s", index + 1, block, exc)
+                    meter.update()
                     continue
                 est = reprocess_time_data(data, **options)  # type: ignore[arg-type]
                 out.append(ReprocessedFrf(label=f"{block}/point {index + 1}", estimate=est, block=block,
                                           point_index=index, x_m=info["x_m"], status=info["status"]))
+                meter.update()
         if not out:
             raise DataFormatError(f"{source}: the archive has no finished point to reprocess")
         return kind, out
@@ -258,7 +264,7 @@ def _row(label: str, f: np.ndarray, H: np.ndarray, coh: np.ndarray | None, band:
                            f_max_Hz=hi, coherence=coh)
     return {"label": label, **fields,
             "min_coherence": None if coh is None or not np.any(sel) else _finite(float(np.min(coh[sel]))),
-            "peaks": [{"f_Hz": p.f_Hz, "magnitude": p.magnitude, "coherence": p.coherence,
+            "peaks": [{"frequency_Hz": p.f_Hz, "magnitude": p.magnitude, "coherence": p.coherence,
                        "prominence_dB": p.prominence_dB} for p in peaks]}
 
 
@@ -300,6 +306,7 @@ def reprocess_source(source: str | Path, *, estimator: str = "H1", window: str |
                 x = None if s.x_m is None else float(s.x_m[i])
                 rows.append(_row(f"{s.name}/{dof.label}", s.f_Hz, s.H[i, 0],
                                  None if s.coherence is None else s.coherence[i, 0], band, block=s.name, point=None,
+                                 x_m=None if x is None or not math.isfinite(x) else x,
                                  x_mm=None if x is None or not math.isfinite(x) else 1e3 * x, status=None,
                                  n_averages=None, df_Hz=s.df_Hz,
                                  coherence_note=None if s.coherence is not None else "the file has no coherence",
@@ -324,7 +331,8 @@ def reprocess_source(source: str | Path, *, estimator: str = "H1", window: str |
         one = est.n_averages == 1
         row = _row(frf.label, est.f_Hz, est.H[0], None if one else est.coherence[0], band, block=frf.block,
                    point=None if frf.point_index is None else frf.point_index + 1,
-                   x_mm=None if frf.x_m is None else 1e3 * frf.x_m, status=frf.status, n_averages=est.n_averages,
+                   x_m=frf.x_m, x_mm=None if frf.x_m is None else 1e3 * frf.x_m, status=frf.status,
+                   n_averages=est.n_averages,
                    df_Hz=est.df_Hz, coherence_note=ONE_AVERAGE_NOTE if one else None, **options)
         rows.append(row)
     return ReprocessResult(source=path, kind=kind, estimator=estimator, window=frfs[0].estimate.window.text,

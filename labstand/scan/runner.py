@@ -109,9 +109,8 @@ class RunResult:
     def as_json(self) -> dict[str, Any]:
         out = {"archive": str(self.archive), "simulated": self.simulated,
                "simulated_roles": list(self.simulated_roles), "status": self.status,
-               "measured": self.measured, "wall_s": self.wall_s, "points": [p.as_json() for p in self.points]}
-        if self.control is not None:
-            out["control"] = self.control
+               "measured": self.measured, "wall_s": self.wall_s, "points": [p.as_json() for p in self.points],
+               "control": self.control}
         return out
 
     def summary(self) -> str:
@@ -157,6 +156,16 @@ def archive_points(archive: SessionArchive) -> tuple[PointSummary, ...]:
                                     min_coherence=float(attrs["min_coherence"]), tension_N=0.5 * (before + after),
                                     gate_coherence=gate_metric(attrs)))
     return tuple(out)
+
+
+def stopped_result(directory: str | Path) -> RunResult:
+    """What a run that stopped early (Ctrl-C, a fault) left in its archive, as a RunResult: every finished
+    point, the archive's status, and the points the stopped run measured (from its journal)."""
+    archive = SessionArchive.open(directory)
+    stops = [e for e in archive.events() if e["kind"] == "interruption"]
+    measured = int(stops[-1].get("measured", 0)) if stops else 0
+    return RunResult(archive=Path(directory), simulated=archive.metadata.simulated, status=archive.status,
+                     points=archive_points(archive), measured=measured, wall_s=float("nan"))
 
 
 def _identities(rig: Rig) -> dict[str, str]:
