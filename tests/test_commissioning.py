@@ -28,6 +28,8 @@ record_s = 1.0
 averages = 3
 [excitation]
 f_start_Hz = 20.0
+[quality]
+max_end_decay = 0.5      # a quick 1 s record: mode 1 (tau 1.9 s) still rings at its end; this checks the chain
 """
 
 

@@ -38,6 +38,7 @@ record_s = 1.0
 averages = 2
 [quality]
 max_retries = 0
+max_end_decay = 0.5      # a 1 s record ends while mode 1 (tau 1.9 s) rings: this session only shows the documents
 """
 
 

@@ -50,13 +50,14 @@ def test_plan_of_a_good_session_passes_every_check(tmp_path, capsys, nothing_ope
 
 @pytest.mark.parametrize("rig", ["sim.toml", "lab.toml"])
 def test_a_drive_over_the_budget_exits_non_zero_with_one_line(tmp_path, capsys, nothing_opens, rig):
-    # 2 V x 50 = 100 V at a 60 V bimorph; the simulated source (limit 1 V) refuses it first
+    # 2 V x 50 = 100 V at a 60 V bimorph; the source refuses it first (the simulated one's limit is 1.5 V, above
+    # the 1.2 V the bimorph allows, so that a coherence retry can raise the drive to the budget; the lab's 1 V)
     session = _session(tmp_path, RIGS / rig, "[excitation]\namplitude_V = 2.0")
     assert main(["run", str(session), "--plan"]) == 1
     captured = capsys.readouterr()
     err = captured.err.strip().splitlines()
     assert len(err) == 1 and "plan check failed" in err[0] and "Traceback" not in captured.err
-    assert "chirp source limit" in err[0] and "exceeds the chirp source's limit 1 V" in err[0]
+    assert "chirp source limit" in err[0] and f"exceeds the chirp source's limit {1.5 if rig == 'sim.toml' else 1:g} V" in err[0]
     budget_line = next(line for line in captured.out.splitlines() if "voltage and current budget" in line)
     assert "FAILED" in budget_line and "100 V exceeds the bimorph rated voltage 60 V" in budget_line
 
