@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from labstand.model import banded
 from labstand.model.bspline import Mesh, basis_derivatives, build_mesh
 from labstand.model.design import StripDesign
 
@@ -48,16 +49,8 @@ class StripMatrices:
         return self.actuator.size
 
 
-def _scatter(values: np.ndarray, first: np.ndarray, n_full: int) -> sp.csr_matrix:
-    """Sum per-element 4x4 blocks (first basis index ``first``) into the full matrix."""
-    idx = first[:, None] + np.arange(4)[None, :]
-    rows = np.broadcast_to(idx[:, :, None], values.shape).ravel()
-    cols = np.broadcast_to(idx[:, None, :], values.shape).ravel()
-    return sp.coo_matrix((values.ravel(), (rows, cols)), shape=(n_full, n_full)).tocsr()
-
-
-def basis_at(mesh: Mesh, x_m, derivative: int = 0) -> sp.csr_matrix:
-    """Pinned basis functions (or a derivative) at points: (n_points, n_dof) sparse matrix.
+def basis_values(mesh: Mesh, x_m, derivative: int = 0) -> np.ndarray:
+    """Pinned basis functions (or a derivative) at points: dense (n_points, n_dof) array.
 
     At a double knot the first derivative is continuous but the second is not; it is taken from
     the element to the right of the point.
@@ -67,56 +60,128 @@ def basis_at(mesh: Mesh, x_m, derivative: int = 0) -> sp.csr_matrix:
         raise ValueError(f"x must lie on the strip 0 .. {mesh.length_m} m, got {x}")
     span = mesh.span_of_element(mesh.element_of(x))
     d = basis_derivatives(x, span, mesh.knots, derivative)[derivative]
-    rows = np.repeat(np.arange(x.size), 4)
-    cols = ((span - 3)[:, None] + np.arange(4)).ravel()
-    full = sp.coo_matrix((d.ravel(), (rows, cols)), shape=(x.size, mesh.n_basis)).tocsr()
+    full = np.zeros((x.size, mesh.n_basis))
+    cols = (span - 3)[:, None] + np.arange(4)
+    full[np.repeat(np.arange(x.size), 4), cols.ravel()] = d.ravel()
     return full[:, 1:-1]
 
 
-def assemble(design: StripDesign, n_elements: int) -> StripMatrices:
-    """Assemble M2, K, M1, K1 and b for ``n_elements`` uniform cubic B-spline elements."""
+def basis_at(mesh: Mesh, x_m, derivative: int = 0) -> sp.csr_matrix:
+    """:func:`basis_values` as a sparse (n_points, n_dof) matrix."""
+    return sp.csr_matrix(basis_values(mesh, x_m, derivative))
+
+
+@dataclass(frozen=True)
+class StripParts:
+    """The assembled matrices split by what scales them, in band storage over the pinned basis.
+
+    Every matrix is ``(2u + 1, n_dof)`` LAPACK band storage (:mod:`labstand.model.banded`). What
+    multiplies each part is a design value, so the derivative of the model with respect to a
+    design value is a part (model updating uses that: :mod:`labstand.fit.parameters`).
+
+    ``air`` M1 [m]; ``mass_strip``, ``mass_patch`` the bare strip's and the patch's share of M2 [kg];
+    ``bending_strip``, ``bending_patch`` of the bending stiffness [N/m]; ``tension_unit`` the
+    tension stiffness per newton, int phi_i' phi_j' [1/m]; ``kv_strip``, ``kv_patch`` of K1 [N s/m];
+    ``actuator`` b [N/V]; ``tension_N`` and ``air_damping_Ns_m2`` the factors of ``tension_unit`` and
+    ``air``.
+    """
+
+    mesh: Mesh
+    air: np.ndarray
+    mass_strip: np.ndarray
+    mass_patch: np.ndarray
+    bending_strip: np.ndarray
+    bending_patch: np.ndarray
+    tension_unit: np.ndarray
+    kv_strip: np.ndarray
+    kv_patch: np.ndarray
+    actuator: np.ndarray
+    tension_N: float
+    air_damping_Ns_m2: float
+
+    @property
+    def n_dof(self) -> int:
+        return self.actuator.size
+
+    @property
+    def half_bandwidth(self) -> int:
+        return (self.air.shape[0] - 1) // 2
+
+    @property
+    def mass(self) -> np.ndarray:
+        return self.mass_strip + self.mass_patch
+
+    @property
+    def stiffness(self) -> np.ndarray:
+        return self.bending_strip + self.bending_patch + self.tension_N * self.tension_unit
+
+    @property
+    def kelvin_voigt(self) -> np.ndarray:
+        return self.kv_strip + self.kv_patch
+
+    @property
+    def damping(self) -> np.ndarray:
+        return self.air_damping_Ns_m2 * self.air + self.kelvin_voigt
+
+
+#: Half bandwidth of the assembled matrices: a cubic B-spline overlaps its three neighbours (a
+#: double knot shortens supports, never lengthens them).
+HALF_BANDWIDTH = 3
+
+
+def assemble_parts(design: StripDesign, n_elements: int) -> StripParts:
+    """Assemble the parts of M2, K, M1, K1 and b for ``n_elements`` cubic B-spline elements."""
     if int(n_elements) != n_elements or n_elements < 4:
         raise ValueError(f"n_elements must be an integer >= 4, got {n_elements!r}")
     n_elements = int(n_elements)
-    L = design.length_m
-    mesh = build_mesh(L, n_elements, design.section_breaks_m())
+    mesh = build_mesh(design.length_m, n_elements, design.section_breaks_m())
     a, b = mesh.breakpoints_m[:-1], mesh.breakpoints_m[1:]
-    elems = np.arange(mesh.n_elements)
-    span = mesh.span_of_element(elems)
+    span = mesh.span_of_element(np.arange(mesh.n_elements))
     half = 0.5 * (b - a)
     xq = (0.5 * (a + b))[:, None] + half[:, None] * _GAUSS_X[None, :]
     wq = half[:, None] * _GAUSS_W[None, :]
-    # coefficients from each element's midpoint: the side of a jump is never ambiguous
-    coef = design.coefficients(0.5 * (a + b))
+    # coefficients from each element's midpoint: the side of a jump is never ambiguous; the patch's
+    # share is what the patch adds to the bare strip there
+    mid = 0.5 * (a + b)
+    total = design.coefficients(mid)
+    bare = design.without_patch().coefficients(mid)
     sq = np.repeat(span, _GAUSS_X.size)
     ders = basis_derivatives(xq.ravel(), sq, mesh.knots, 2).reshape(3, a.size, _GAUSS_X.size, 4)
     N0, N1, N2 = ders[0], ders[1], ders[2]
-    first = span - 3
+    n = mesh.n_basis - 2
+    first = span - 3 - 1  # first reduced index: the pinned basis drops the first full function
+    scatter = banded.ElementScatter(first, n, HALF_BANDWIDTH)
 
-    def block(f, g, weight):
-        return np.einsum("sq,sqi,sqj->sij", wq * weight[:, None], f, g)
+    def parts(f, *weights):
+        """Band matrices of int w phi_i^(d) phi_j^(d) for each weight w, with f the d-th derivatives."""
+        products = (f[:, :, :, None] * f[:, :, None, :]).reshape(a.size, _GAUSS_X.size, 16)
+        w = np.stack([wq * weight[:, None] for weight in weights], axis=1)  # (element, weight, gauss)
+        blocks = np.matmul(w, products).reshape(a.size, len(weights), 4, 4)
+        return [scatter.band(blocks[:, k]) for k in range(len(weights))]
 
-    ones = np.ones(a.size)
-    n_full = mesh.n_basis
-    M1 = _scatter(block(N0, N0, ones), first, n_full)
-    M2 = _scatter(block(N0, N0, coef["rhoA"]), first, n_full)
-    K_bend = _scatter(block(N2, N2, coef["EI"]), first, n_full)
-    K_tens = _scatter(block(N1, N1, np.full(a.size, design.tension_N)), first, n_full)
-    K1 = _scatter(block(N2, N2, coef["betaI"]), first, n_full)
-    inner = slice(1, n_full - 1)
-
-    def reduce(m):
-        return m[inner, inner].tocsr()
-
-    actuator = np.zeros(n_full - 2)
+    actuator = np.zeros(n)
     if design.patch is not None and design.patch.actuator_scale != 0.0:
         p = design.patch
-        edges = np.array([p.leading_edge_m, p.trailing_edge_m])
-        slope = basis_at(mesh, edges, derivative=1).toarray()
+        slope = basis_values(mesh, np.array([p.leading_edge_m, p.trailing_edge_m]), derivative=1)
         actuator = p.moment_per_volt_Nm_per_V * (slope[1] - slope[0])
-    M1r, K1r = reduce(M1), reduce(K1)
+    ones = np.ones(a.size)
+    air, mass_strip, mass_patch = parts(N0, ones, bare["rhoA"], total["rhoA"] - bare["rhoA"])
+    (tension_unit,) = parts(N1, ones)
+    bending_strip, bending_patch, kv_strip, kv_patch = parts(
+        N2, bare["EI"], total["EI"] - bare["EI"], bare["betaI"], total["betaI"] - bare["betaI"])
+    return StripParts(
+        mesh=mesh, air=air, mass_strip=mass_strip, mass_patch=mass_patch, bending_strip=bending_strip,
+        bending_patch=bending_patch, tension_unit=tension_unit, kv_strip=kv_strip, kv_patch=kv_patch,
+        actuator=actuator, tension_N=float(design.tension_N), air_damping_Ns_m2=float(design.air_damping_Ns_m2))
+
+
+def assemble(design: StripDesign, n_elements: int) -> StripMatrices:
+    """Assemble M2, K, M1, K1 and b for ``n_elements`` cubic B-spline elements (sparse)."""
+    parts = assemble_parts(design, n_elements)
+    kelvin_voigt = banded.to_sparse(parts.kelvin_voigt)
+    air = banded.to_sparse(parts.air)
     return StripMatrices(
-        mesh=mesh, mass=reduce(M2), stiffness=reduce(K_bend + K_tens),
-        air_mass=M1r, kelvin_voigt=K1r, damping=(design.air_damping_Ns_m2 * M1r + K1r).tocsr(),
-        actuator=actuator,
+        mesh=parts.mesh, mass=banded.to_sparse(parts.mass), stiffness=banded.to_sparse(parts.stiffness),
+        air_mass=air, kelvin_voigt=kelvin_voigt, damping=(parts.air_damping_Ns_m2 * air + kelvin_voigt).tocsr(),
+        actuator=parts.actuator,
     )

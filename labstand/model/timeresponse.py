@@ -18,7 +18,6 @@ weights: one scipy lfilter per mode plus three small matrix products.
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
 
 
 def hold_coefficients(lam: np.ndarray, dt_s: float, hold: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -55,6 +54,8 @@ def modal_response(drive: np.ndarray, lam: np.ndarray, real_mode: np.ndarray, ga
     -------
     (n_points, n_samples) real outputs at the sample instants.
     """
+    from scipy.signal import lfilter  # here, not at import: scipy.signal takes longer to load than a fit
+
     u = np.asarray(drive, dtype=float)
     a, c0, c1 = hold_coefficients(lam, dt_s, hold)
     n0, n1 = gains * c1, gains * c0
