@@ -125,11 +125,20 @@ def _attr(path: Path, obj: h5py.HLObject, name: str) -> Any:
     except KeyError:
         raise DataFormatError(f"{path}: {obj.name} has no attribute {name!r}; expected a {POINT_FORMAT} "
                               f"file written by labstand") from None
+    return _decoded(value)
+
+
+def _decoded(value: Any) -> Any:
     if isinstance(value, bytes):
         return value.decode("utf-8")
     if isinstance(value, np.generic):
         return value.item()
     return value
+
+
+def _all_attrs(obj: h5py.HLObject) -> dict[str, Any]:
+    """Every attribute of an object, decoded (one pass: about half the cost of reading them by name)."""
+    return {name: _decoded(value) for name, value in obj.attrs.items()}
 
 
 def _dataset(path: Path, group: h5py.Group, name: str) -> np.ndarray:
@@ -183,7 +192,7 @@ def read_point_summary(path: Path) -> dict[str, Any]:
         fmt = _attr(path, f, "format")
         if fmt != POINT_FORMAT:
             raise DataFormatError(f"{path}: format {fmt!r}, expected {POINT_FORMAT!r}")
-        return {name: _attr(path, f, name) for name in f.attrs}
+        return _all_attrs(f)
 
 
 def read_point_file(path: Path) -> PointRecord:
@@ -221,7 +230,12 @@ def read_point_frf(path: Path) -> tuple[dict[str, Any], FrfData | None]:
         fmt = _attr(path, f, "format")
         if fmt != POINT_FORMAT:
             raise DataFormatError(f"{path}: format {fmt!r}, expected {POINT_FORMAT!r}")
-        attrs = {name: _attr(path, f, name) for name in f.attrs}
+        attrs = _all_attrs(f)
+        selected = _selected_attempt(path, f, attrs)
+        if selected is not None:
+            # the readings around the bursts the FRF was computed from (the root ones span all attempts)
+            for name in ("tension_before_N", "tension_after_N", "started_utc"):
+                attrs[f"selected_{name}"] = _attr(path, selected, name)
         if "frf" not in f:
             return attrs, None
         group = f["frf"]
@@ -233,3 +247,23 @@ def read_point_frf(path: Path) -> tuple[dict[str, Any], FrfData | None]:
                 raise
             raise DataFormatError(f"{path}: inconsistent FRF: {exc}") from exc
         return attrs, frf
+
+
+def _selected_attempt(path: Path, f: h5py.File, attrs: dict[str, Any]) -> h5py.Group | None:
+    name = f"{int(attrs.get('selected_attempt', -1)):03d}"
+    attempts = f.get("attempts")
+    return attempts[name] if attempts is not None and name in attempts else None
+
+
+def read_selected_bursts(path: Path) -> tuple[BurstData | None, dict[str, Any]]:
+    """The raw bursts and the quality metrics of the selected attempt of a point file."""
+    path = Path(path)
+    with _open(path) as f:
+        group = _selected_attempt(path, f, {"selected_attempt": _attr(path, f, "selected_attempt")})
+        if group is None:
+            return None, {}
+        bursts = BurstData(fs_Hz=float(_attr(path, group, "fs_Hz")),
+                           drive_command_V=_dataset(path, group, "drive_command_V"),
+                           drive_monitor_V=_dataset(path, group, "drive_monitor_V"),
+                           velocity_m_s=_dataset(path, group, "velocity_m_s"))
+        return bursts, json.loads(_attr(path, group, "quality_json"))

@@ -30,9 +30,9 @@ from labstand.archive import atomic
 from labstand.archive.errors import ArchiveError, ArchiveLockedError
 from labstand.archive.journal import EVENT_KINDS, Journal, read_events
 from labstand.archive.pointfile import point_filename, read_point_file, read_point_frf, read_point_summary, \
-    write_point_file
+    read_selected_bursts, write_point_file
 from labstand.archive.provenance import host_info, software_versions, to_jsonable
-from labstand.archive.records import ArchivePlan, FrfData, PointRecord, utc_now
+from labstand.archive.records import ArchivePlan, BurstData, FrfData, PointRecord, utc_now
 from labstand.errors import DataFormatError
 
 log = logging.getLogger(__name__)
@@ -519,6 +519,15 @@ class SessionArchive:
                 attrs["file"] = str(path)
                 pairs.append((attrs, frf))
         return pairs
+
+    def selected_bursts(self, block: str, point_indices: Sequence[int]) -> list[tuple[BurstData | None, dict[str, Any]]]:
+        """(raw bursts, quality metrics) of the selected attempt of each given point (reads no FRF)."""
+        self._check_block(block)
+        paths = self._point_paths(block)
+        missing = [i for i in point_indices if i not in paths]
+        if missing:
+            raise ArchiveError(f"{self.directory}: block {block} has no finished point {missing}")
+        return [read_selected_bursts(paths[i]) for i in point_indices]
 
     def frf_matrix(self, block: str, *, estimator: str = "H1", include_failed: bool = False) -> FrfMatrix:
         """The FRFs of a block as one matrix (reads only the FRF datasets, not the raw bursts).

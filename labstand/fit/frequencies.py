@@ -35,7 +35,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from labstand.errors import ConfigError, DataFormatError
 from labstand.fit.parameters import PARAMETERS, ParameterVector, canonical_name
@@ -261,6 +260,8 @@ def fit_frequency_table(entries: Sequence[FrequencyEntry], *, free: Sequence[str
 
     n_free = theta0.size
     if n_free:
+        from scipy.optimize import least_squares  # imported here: an FRF fit never needs scipy.optimize
+
         sol = least_squares(residual, theta0, bounds=(lo, hi), diff_step=1e-6, x_scale=1.0)
         theta = sol.x
         dof = max(int(is_cal.sum()) - n_free, 0)

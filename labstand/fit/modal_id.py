@@ -24,11 +24,14 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from labstand.errors import ConfigError
-from labstand.signals.reprocess import FRFPeak, find_frf_peaks
+
+if TYPE_CHECKING:  # scipy.signal (peak finding) is heavy to import; only peak picking needs it
+    from labstand.signals.reprocess import FRFPeak
 
 log = logging.getLogger(__name__)
 
@@ -464,6 +467,8 @@ def peak_pick(f_Hz, H, *, band_Hz: tuple[float, float] | None = None, prominence
 
     Returns the peaks as :class:`labstand.signals.FRFPeak` (magnitude in FRF units, RMS over points).
     """
+    from labstand.signals.reprocess import find_frf_peaks
+
     f, Hm = _as_frf_matrix(f_Hz, H)
     finite = np.all(np.isfinite(Hm), axis=0)
     mif = np.full(f.shape, np.nan)

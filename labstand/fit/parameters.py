@@ -17,7 +17,9 @@ from typing import Callable
 import numpy as np
 
 from labstand.errors import ConfigError
+from labstand.model.assembly import StripParts
 from labstand.model.design import StripDesign
+from labstand.model.sensitivity import ModelDerivative
 
 
 def _need_patch(design: StripDesign, name: str) -> None:
@@ -61,6 +63,11 @@ class Parameter:
     bounds : default (lower, upper) [its unit]
     modal : whether it changes natural frequencies or damping (actuator gain does not)
     relative : True for factors applied on top of the design (value 1 = design as given)
+    span : a plausible change of the parameter (its unit for linear ones, a factor for log ones):
+        the data must pin it down to better than half this, one sigma, or it is not identifiable
+    derivative : the derivative of the model's matrices with respect to the search variable, from
+        the assembled parts (the matrices are linear in every value but the patch position, whose
+        mesh moves with it; None: differentiate the assembly numerically)
     """
 
     name: str
@@ -73,33 +80,49 @@ class Parameter:
     set: Callable[[StripDesign, float], StripDesign]
     description: str
     relative: bool = False
+    span: float = 2.0
+    derivative: Callable[[StripDesign, StripParts], ModelDerivative] | None = None
+
+    def span_in_search_units(self) -> float:
+        return math.log(self.span) if self.log else self.span / self.scale
+
+
+TENSION_STEP_N = 0.1
 
 
 PARAMETERS: dict[str, Parameter] = {p.name: p for p in (
-    Parameter("tension_N", "N", False, 0.1, (0.5, 60.0), True,
-              lambda d: d.tension_N, lambda d, v: d.with_tension(v), "strip tension"),
+    Parameter("tension_N", "N", False, TENSION_STEP_N, (0.5, 60.0), True,
+              lambda d: d.tension_N, lambda d, v: d.with_tension(v), "strip tension", span=1.0,
+              derivative=lambda d, p: ModelDerivative(stiffness=TENSION_STEP_N * p.tension_unit)),
     Parameter("patch_position_m", "m", False, 1e-3, (0.0, 0.18), True,
               _patch_get("leading_edge_m"), _patch_set("leading_edge_m"),
-              "distance of the patch's leading edge from the left grip"),
+              "distance of the patch's leading edge from the left grip", span=2e-3),
     Parameter("patch_mass_scale", "", True, 1.0, (0.2, 5.0), True,
-              _patch_get("mass_scale"), _patch_set("mass_scale"), "factor on the patch mass per length"),
+              _patch_get("mass_scale"), _patch_set("mass_scale"), "factor on the patch mass per length",
+              derivative=lambda d, p: ModelDerivative(mass=p.mass_patch)),
     Parameter("patch_stiffness_scale", "", True, 1.0, (0.02, 50.0), True,
               _patch_get("stiffness_scale"), _patch_set("stiffness_scale"),
-              "factor on the patch bending stiffness"),
+              "factor on the patch bending stiffness (and on its Kelvin-Voigt term, which scales with it)",
+              derivative=lambda d, p: ModelDerivative(stiffness=p.bending_patch, damping=p.kv_patch)),
     Parameter("kv_strip_Pa_s", "Pa s", True, 1.0, (1.0, 1e6), True,
               lambda d: d.kv_damping_Pa_s, lambda d, v: replace(d, kv_damping_Pa_s=float(v)),
-              "Kelvin-Voigt coefficient of the bare strip"),
+              "Kelvin-Voigt coefficient of the bare strip",
+              derivative=lambda d, p: ModelDerivative(damping=p.kv_strip)),
     Parameter("kv_patch_Pa_s", "Pa s", True, 1.0, (1e2, 1e9), True,
               _patch_get("kv_damping_Pa_s"), _patch_set("kv_damping_Pa_s"),
-              "Kelvin-Voigt coefficient of the patch"),
+              "Kelvin-Voigt coefficient of the patch",
+              derivative=lambda d, p: ModelDerivative(damping=p.kv_patch)),
     Parameter("kv_scale", "", True, 1.0, (1e-2, 1e2), True,
-              lambda d: 1.0, _kv_scale_set, "factor on both Kelvin-Voigt coefficients", relative=True),
+              lambda d: 1.0, _kv_scale_set, "factor on both Kelvin-Voigt coefficients", relative=True,
+              derivative=lambda d, p: ModelDerivative(damping=p.kelvin_voigt)),
     Parameter("air_damping_Ns_m2", "N s/m^2", True, 1.0, (1e-5, 10.0), True,
               lambda d: d.air_damping_Ns_m2, lambda d, v: replace(d, air_damping_Ns_m2=float(v)),
-              "viscous air damping gamma"),
+              "viscous air damping gamma",
+              derivative=lambda d, p: ModelDerivative(damping=p.air_damping_Ns_m2 * p.air)),
     Parameter("actuator_scale", "", True, 1.0, (1e-3, 1e3), False,
               _patch_get("actuator_scale"), _patch_set("actuator_scale"),
-              "factor on the bimorph moment per volt (absorbs drive-chain gain errors)"),
+              "factor on the bimorph moment per volt (absorbs drive-chain gain errors)",
+              derivative=lambda d, p: ModelDerivative(actuator=p.actuator)),
 )}
 
 #: Short names accepted on the command line and in configs.
@@ -192,6 +215,16 @@ class ParameterVector:
         for p, v in zip(self.params, self.to_values(theta)):
             design = p.set(design, v)
         return design
+
+    def to_values_one(self, k: int, t: float) -> float:
+        """Search variable -> physical value of parameter ``k``."""
+        p = self.params[k]
+        return math.exp(t) if p.log else t * p.scale
+
+    def std_one(self, k: int, t: float, std_t: float) -> float:
+        """One-sigma of parameter ``k``'s physical value from that of its search variable (delta method)."""
+        p = self.params[k]
+        return self.to_values_one(k, t) * std_t if p.log else p.scale * std_t
 
     def std_values(self, theta: np.ndarray, cov_theta: np.ndarray) -> np.ndarray:
         """One-sigma uncertainty of each physical value from the search-vector covariance (delta method)."""

@@ -212,6 +212,39 @@ def _onesided_density_scale(w: np.ndarray, fs_Hz: float, n_fft: int, n_freq: int
     return scale
 
 
+@dataclass(frozen=True)
+class RecordSpectra:
+    """Raw spectral sums of each record (summed over its segments), before averaging over records.
+
+    ``S_ff`` (n_records, n_freq), ``S_xx`` and ``S_fx`` (n_records, n_channels, n_freq): the sums of
+    :func:`estimate_frf` kept per record, so that estimates over any selection (or resampling) of
+    records are ``H1 = sum S_fx / sum S_ff`` and ``H2 = sum S_xx / conj(sum S_fx)``.
+    """
+
+    f_Hz: np.ndarray
+    S_ff: np.ndarray
+    S_xx: np.ndarray
+    S_fx: np.ndarray
+
+
+def record_spectra(drive: np.ndarray, response: np.ndarray, fs_Hz: float, *,
+                   window: WindowSpec | str = "rectangular", detrend: Detrend = "constant") -> RecordSpectra:
+    """Per-record spectral sums with one segment per record, as :func:`estimate_frf` forms them.
+
+    Parameters are those of :func:`estimate_frf` (no Welch segmenting: bursts are records).
+    """
+    if not (math.isfinite(fs_Hz) and fs_Hz > 0.0):
+        raise ConfigError("sample rate must be positive", key="fs_Hz", value=fs_Hz, allowed="> 0 Hz")
+    spec = WindowSpec.parse(window)
+    f, x = _as_records(drive, response)
+    n = f.shape[1]
+    w_drive, w_resp = spec.arrays(n)
+    F = _spectra(f, w_drive, n, n, n, detrend)[:, 0]            # (R, K)
+    X = _spectra(x, w_resp, n, n, n, detrend)[:, :, 0]          # (R, C, K)
+    return RecordSpectra(f_Hz=scipy.fft.rfftfreq(n, 1.0 / fs_Hz), S_ff=F.real ** 2 + F.imag ** 2,
+                         S_xx=X.real ** 2 + X.imag ** 2, S_fx=F.conj()[:, None, :] * X)
+
+
 def estimate_frf(drive: np.ndarray, response: np.ndarray, fs_Hz: float, *,
                  window: WindowSpec | str = "rectangular",
                  detrend: Detrend = "constant",
