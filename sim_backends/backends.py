@@ -58,6 +58,7 @@ WORLD_SCHEMA = TableSchema({
     "tension_jump_N": _f("float", "scripted tension jump, N (0: none)", min=-50.0, max=50.0),
     "tension_jump_at_s": _f("float", "jump at this virtual time since start, s", min=0.0),
     "tension_jump_at_move": _f("int", "jump at this stage move (1-based)", min=1),
+    "tension_jump_duration_s": _f("float", "the jump lasts this long, s (none: for good)", min=1e-3, max=1e7),
     "oversample": _f("int", "internal rate / DAQ rate (4)", min=1, max=64),
 })
 

@@ -80,6 +80,9 @@ class WorldConfig:
     tension_jump_N : float
         Scripted tension jump (a grip slipping), N; fires at ``tension_jump_at_s`` of virtual time or at
         the ``tension_jump_at_move``-th stage move, whichever comes first.
+    tension_jump_duration_s : float or None
+        How long the jump lasts, s (a grip that slips and re-seats, or a snag that lets go); None: for
+        good.
     oversample : int
         Internal rate / DAQ rate. The strip and the 350 Hz filter run on the fine grid and the DAQ
         samples every ``oversample``-th point, so the filter removes the hold images before sampling as
@@ -106,6 +109,7 @@ class WorldConfig:
     tension_jump_N: float = 0.0
     tension_jump_at_s: float | None = None
     tension_jump_at_move: int | None = None
+    tension_jump_duration_s: float | None = None
     oversample: int = 4
 
     def design(self, tension_N: float | None = None) -> StripDesign:

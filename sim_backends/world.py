@@ -161,7 +161,7 @@ class SimWorld:
     def _fire_jump(self, trigger: str) -> None:
         self._jump_time_s = self.clock.now_s()
         self.record_fault("world", "tension_jump", delta_N=self.config.tension_jump_N, trigger=trigger,
-                          tension_N=self.tension_N())
+                          tension_N=self.tension_N(), duration_s=self.config.tension_jump_duration_s)
 
     def _time_triggers(self, t_s: float) -> None:
         at = self.config.tension_jump_at_s
@@ -171,14 +171,16 @@ class SimWorld:
 
     # -- the strip -----------------------------------------------------------------------------
     def tension_N(self, t_s: float | None = None) -> float:
-        """True tension at virtual time ``t_s`` (default now), N: initial − creep + any jump that fired."""
+        """True tension at virtual time ``t_s`` (default now), N: initial − creep + any jump that fired
+        (and has not ended, for a jump of limited duration)."""
         t = self.clock.now_s() if t_s is None else float(t_s)
         c = self.config
         tension = self._tension_set_N
         if c.creep_N:
             tension -= c.creep_N * -np.expm1(-max(t - self._creep_origin_s, 0.0) / c.creep_time_constant_s)
         if self._jump_time_s is not None and t >= self._jump_time_s:
-            tension += c.tension_jump_N
+            lasting = c.tension_jump_duration_s is None or t < self._jump_time_s + c.tension_jump_duration_s
+            tension += c.tension_jump_N if lasting else 0.0
         return float(tension)
 
     def model(self) -> StripModel:

@@ -6,10 +6,22 @@ import argparse
 import math
 
 from labstand.cli.common import (ARCHIVE_WHAT, add_band_option, add_command, check_band, checked_path, emit_json,
-                                 positive_int)
+                                 finite_float, positive_int)
 from labstand.errors import ConfigError
 
 FREQUENCY_TABLE_PAPER = "paper"
+
+FREE_HELP = (
+    "comma-separated parameters to fit: tension, patch_position, patch_mass, patch_stiffness, kv_strip, "
+    "kv_patch, kv_damping (both Kelvin-Voigt coefficients by one factor), air_damping, actuator (default "
+    "tension,patch_position,kv_damping,actuator; table fits also tension_scale, tension_offset). What FRFs "
+    "can tell apart: the actuator only as the product of the bimorph's moment per volt x the amplifier gain "
+    "x the vibrometer's scale factor (an error in either calibration lands in 'actuator'); the tension "
+    "together with the patch mass (their effects are nearly collinear, so free both only with a load-cell "
+    "prior); the damping as Kelvin-Voigt of the patch (the bare strip's coefficient moves modal damping by "
+    "well under 1 %% for a factor 2). A parameter the data cannot pin down to half its plausible span is "
+    "reported as not identifiable and held at its start value, with that uncertainty carried into the "
+    "others' error bars.")
 
 
 def _float_list(text: str) -> tuple[float, ...]:
@@ -28,10 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("archive", nargs="?", help="session archive directory")
     p.add_argument("--frequencies", metavar="FILE.csv",
                    help=f"fit a frequency table instead of FRFs ('{FREQUENCY_TABLE_PAPER}' for Table 2)")
-    p.add_argument("--free", default=None,
-                   help="comma-separated parameters to fit (tension, patch_position, patch_mass, "
-                        "patch_stiffness, kv_strip, kv_patch, kv_damping, air_damping, actuator; table "
-                        "fits also tension_scale, tension_offset)")
+    p.add_argument("--free", default=None, help=FREE_HELP)
     add_band_option(p, "FRF fit band [Hz] (default 5 325)")
     p.add_argument("--block", default=None, help="archive block (default: the first with points)")
     p.add_argument("--estimator", choices=("H1", "H2"), default="H1")
@@ -41,8 +50,47 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="table fit: tensions [N] whose rows are fitted; the others are predicted")
     p.add_argument("--elements", type=positive_int, default=None,
                    help="model elements while fitting (FRF fit 128, frequency table 64)")
-    p.add_argument("--method", choices=("direct", "modal"), default="direct", help="model FRF method")
+    p.add_argument("--method", choices=("direct",), default="direct",
+                   help="model FRFs: exact direct FE FRFs (the only method; kept for old scripts)")
+    p.add_argument("--exclude-points", type=_point_numbers, default=(), metavar="N[,N…]",
+                   help="leave these points out (1-based, as labstand run numbers them), e.g. 12,17")
+    p.add_argument("--tension-model", choices=("loadcell", "readings", "drift", "block"), default="loadcell",
+                   help="tension of each point: fitted with its load-cell reading as prior (loadcell, default), "
+                        "the readings as they are, one tension plus a fitted drift, or one tension for all")
+    p.add_argument("--loss", choices=("huber", "soft_l1", "linear"), default="huber",
+                   help="robust loss on each point's RMS residual (default huber)")
+    p.add_argument("--loss-scale", type=finite_float, default=3.0, metavar="C",
+                   help="a point beyond C x the median point's RMS residual is down-weighted (default 3)")
+    p.add_argument("--bootstrap", type=_nonnegative_int, default=200, metavar="N",
+                   help="bootstrap replicates over points and bursts for the 95 %% intervals (0: none; "
+                        "200 cost ~0.3 s)")
+    p.add_argument("--no-identifiability", action="store_true",
+                   help="fit every free parameter even when the data cannot pin it down")
+    p.add_argument("--jacobian", choices=("analytic", "fd"), default="analytic",
+                   help="model sensitivities: analytic (default) or finite differences (slower; for comparison)")
     p.set_defaults(func=cmd_fit)
+
+
+def _point_numbers(text: str) -> tuple[int, ...]:
+    out = []
+    for item in text.split(","):
+        item = item.strip()
+        if not item:
+            continue
+        if not item.isdigit() or int(item) < 1:
+            raise argparse.ArgumentTypeError(f"expected 1-based point numbers like 12,17, got {text!r}")
+        out.append(int(item))
+    return tuple(out)
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text}")
+    return value
 
 
 def _prior(text: str | None):
@@ -73,21 +121,57 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
     checked_path(args.archive, key="ARCHIVE", kind="dir", what=ARCHIVE_WHAT)
     band = check_band(args.band)
+    if not args.loss_scale > 0:
+        raise ConfigError("robust loss scale must be positive", key="--loss-scale", value=args.loss_scale,
+                          allowed="> 0 (median point RMS residuals)")
     fit = fit_archive(args.archive, block=args.block, free=args.free or DEFAULT_FREE,
                       band_Hz=band or DEFAULT_BAND_HZ, estimator=args.estimator,
                       tension_prior=_prior(args.tension_prior), n_elements=args.elements or DEFAULT_ELEMENTS,
-                      method=args.method)
+                      exclude_points=args.exclude_points, tension_model=args.tension_model, loss=args.loss,
+                      loss_scale=args.loss_scale, bootstrap=args.bootstrap,
+                      identifiability=not args.no_identifiability, jacobian=args.jacobian)
     if args.json:
         emit_json(args, fit.as_dict())
         return 0
+    _print_archive_fit(fit)
+    return 0
+
+
+def _print_archive_fit(fit) -> None:
     r = fit.result
     print(f"fit of {fit.directory} block {fit.block} (nominal {fit.tension_nominal_N:g} N; FRFs from "
           f"{fit.reference}, {fit.input_scale:g} PZT volts per FRF volt; {r.point_rms.size} points) "
-          f"in {r.elapsed_s:.2f} s")
-    print(f"{'parameter':<24} {'value ± std':>26} {'unit':<8} {'start':>10}")
-    for p in r.parameters:
+          f"in {fit.elapsed_s:.2f} s")
+    print(f"{'parameter':<24} {'value ± std':>26} {'model-form std':>14} {'95 % interval':>28} {'unit':<6} "
+          f"{'start':>10}")
+    for p in list(r.parameters) + ([r.drift] if r.drift is not None else []):
+        if not p.identifiable:
+            print(f"{p.name:<24} {p.value:>26.6g} {'':>14} {'':>28} {p.unit:<6} {p.initial:>10.4g}  {p.note}")
+            continue
+        lo, hi = p.interval_95
+        interval = f"{lo:.6g} .. {hi:.6g}" if math.isfinite(lo) else "(no bootstrap)"
         flag = "  at bound" if p.at_bound else ""
-        print(f"{p.name:<24} {_fmt_std(p.value, p.std):>26} {p.unit:<8} {p.initial:>10.4g}{flag}")
+        mf = f"{p.std_model_form:.2g}" if math.isfinite(p.std_model_form) else "-"
+        print(f"{p.name:<24} {_fmt_std(p.value, p.std):>26} {mf:>14} {interval:>28} {p.unit:<6} "
+              f"{p.initial:>10.4g}{flag}")
+    tension = fit.tension_summary()
+    if tension["loadcell_offset_N"] is not None:
+        print(f"tension model {tension['model']}: block tension {tension['block_tension_N']:.5g} N, load cell reads "
+              f"{tension['loadcell_offset_N']:+.4f} N against it; point offsets "
+              f"{min(p.tension_offset_N for p in r.points):+.4f} .. {max(p.tension_offset_N for p in r.points):+.4f} N")
+    if len(r.fitted_names) > 1:
+        pairs = [(a, b, r.correlation[i, j]) for i, a in enumerate(r.fitted_names)
+                 for j, b in enumerate(r.fitted_names) if j > i and abs(r.correlation[i, j]) >= 0.9]
+        print(f"Fisher condition number {r.fisher_condition_number:.3g}"
+              + "".join(f"; {a} and {b} correlated {c:+.2f}" for a, b, c in pairs))
+    for number, why in fit.flagged_points:
+        print(f"point {number} flagged by the scan: {why}")
+    down = [p for p in r.points if p.downweighted]
+    if down:
+        print(f"down-weighted by the {r.loss} loss (RMS residual > {r.loss_scale:g} x the median point's): "
+              + ", ".join(f"point {p.number} (RMS {p.rms:.3g}, weight {p.weight:.2f})" for p in down))
+    if r.excluded_points:
+        print("excluded: points " + ", ".join(str(n) for n in r.excluded_points))
     print(f"{'mode':>4} {'f meas [Hz]':>11} {'zeta meas [%]':>13} {'f model [Hz]':>12} {'zeta model [%]':>14} "
           f"{'error [%]':>9} {'MAC':>6}")
     for m in r.modes:
@@ -96,7 +180,6 @@ def cmd_fit(args: argparse.Namespace) -> int:
     print(f"residual rms {r.residual_rms_initial:.3g} -> {r.residual_rms:.3g} (sigma {r.sigma:.3g}; "
           f"{r.n_lines} lines x {r.point_rms.size} points)"
           + ("; measured FRFs were sign-flipped" if r.polarity_flipped else ""))
-    return 0
 
 
 def _print_table(result, title: str) -> None:

@@ -706,7 +706,15 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     bandwidth = 0
     cov = cov_mf = cov_cl = np.zeros((n_par, n_par))
     if n_par:
-        _, cov, cov_mf, cov_cl, bandwidth = unc.covariances(cells, s2, prior[0])
+        A_inv, cov, cov_mf, cov_cl, bandwidth = unc.covariances(cells, s2, prior[0])
+        held = [k for k in range(n_design) if not active[k]]
+        if held:
+            # a parameter held at its prior carries its prior uncertainty (one span) into the others
+            J_held = J_full[:, held]
+            S = -A_inv @ (J.T @ J_held)
+            spans = np.array([vec.params[k].span_in_search_units() for k in held])
+            cov_held = (S * spans ** 2) @ S.T
+            cov_mf = cov_mf + cov_held  # the bootstrap cannot see it: it enters the replicates' extra term
     replicates = None
     if bootstrap and n_par:
         model_H = model_at(th_full, False).H

@@ -11,13 +11,19 @@ quality gate. A rejected attempt is measured again (after re-ranging if it over-
 ``quality.max_retries`` times. Status: ``ok`` (first attempt passed), ``retried`` (a later one passed),
 ``failed`` (none passed; the reason is the last rejection). Instrument errors are not retried: they
 propagate so the session stops with the drive at 0 V and can be resumed.
+
+Block consistency: a point whose tension (the mean of its two readings) departs from the running
+median of the block's last :data:`RUNNING_MEDIAN_POINTS` points by more than
+``quality.max_tension_departure_N`` is rejected and re-measured. If it still departs and passes
+everything else, it is kept (its FRF is good, at its own tension) with the reason ``flagged: ...``
+and the quality metric ``tension_consistent = False``, which ``labstand fit`` reports.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,6 +44,11 @@ log = logging.getLogger(__name__)
 _DOWNRANGE_HEADROOM = 0.5
 #: Consider down-ranging when the velocity uses less than this fraction of the input range.
 _DOWNRANGE_BELOW = 0.1
+#: The block-consistency check compares a point with the median of this many previous points (fewer
+#: at the start of a block; none before the second point): a slip stands out, slow creep does not.
+RUNNING_MEDIAN_POINTS = 5
+#: Prefix of the reason of a point kept although it failed only the block-consistency check.
+FLAGGED = "flagged: "
 
 
 @dataclass(frozen=True)
@@ -171,9 +182,21 @@ def min_coherence_in_band(f_Hz: np.ndarray, coherence: np.ndarray, band_Hz: tupl
     return float(np.min(coherence[sel])) if np.any(sel) else math.nan
 
 
+def block_median_tension_N(block_tensions_N: Sequence[float]) -> float:
+    """Running median of the block's last points' tensions [N]; NaN before the second point."""
+    recent = [float(t) for t in block_tensions_N if math.isfinite(t)][-RUNNING_MEDIAN_POINTS:]
+    return float(np.median(recent)) if len(recent) >= 2 else math.nan
+
+
 def gate(plan: ScanPlan, tension_nominal_N: float, bursts: BurstSet, frf: FrfData,
-         tension_before_N: float, tension_after_N: float) -> tuple[bool, str, float, dict[str, Any]]:
-    """Apply the quality gate. Returns (passed, reason, min coherence in band, metrics)."""
+         tension_before_N: float, tension_after_N: float,
+         block_tensions_N: Sequence[float] = ()) -> tuple[bool, str, float, dict[str, Any]]:
+    """Apply the quality gate. Returns (passed, reason, min coherence in band, metrics).
+
+    ``block_tensions_N`` are the tensions of the block's points measured before this one (for the
+    block-consistency check); metrics ``tension_consistent`` and ``only_consistency_failed`` say how it
+    went.
+    """
     q = plan.quality
     min_coh = min_coherence_in_band(frf.f_Hz, frf.coherence, q.band_Hz)
     sel = (frf.f_Hz >= q.band_Hz[0]) & (frf.f_Hz <= q.band_Hz[1])
@@ -203,6 +226,14 @@ def gate(plan: ScanPlan, tension_nominal_N: float, bursts: BurstSet, frf: FrfDat
     if q.check_monitor and not bursts.monitor_ok:
         reasons.append(f"amplifier monitor disagrees with gain x input (rel. error up to "
                        f"{max(bursts.monitor_errors):.3g})")
+    median = block_median_tension_N(block_tensions_N)
+    point_tension = 0.5 * (tension_before_N + tension_after_N)
+    departure = point_tension - median if math.isfinite(median) else 0.0
+    consistent = abs(departure) <= q.max_tension_departure_N
+    if not consistent:
+        n_recent = min(len(block_tensions_N), RUNNING_MEDIAN_POINTS)
+        reasons.append(f"tension {point_tension:.3f} N departs from the block's running median {median:.3f} N "
+                       f"(last {n_recent} points) by {departure:+.3f} N, more than {q.max_tension_departure_N:g} N")
     metrics: dict[str, Any] = {
         "min_coherence": min_coh, "coherence_gate_value": gated, "coherence_quantile": q.coherence_quantile,
         "band_lo_Hz": q.band_Hz[0], "band_hi_Hz": q.band_Hz[1],
@@ -210,12 +241,15 @@ def gate(plan: ScanPlan, tension_nominal_N: float, bursts: BurstSet, frf: FrfDat
         "clipped_channels": ",".join(bursts.clipped_channels), "tension_drift_N": drift,
         "monitor_ok": bursts.monitor_ok, "monitor_error_rel_max": max(bursts.monitor_errors),
         "monitor_gain_estimate": bursts.monitor_gain_estimate,
+        "block_median_tension_N": median if math.isfinite(median) else None, "tension_departure_N": departure,
+        "tension_consistent": consistent, "only_consistency_failed": (not consistent) and len(reasons) == 1,
     }
     return not reasons, "; ".join(reasons), min_coh, metrics
 
 
 def measure_attempt(rig: Any, plan: ScanPlan, tension_nominal_N: float, command_V: np.ndarray,
-                    sensitivity_m_s_per_V: float, ranging_bursts: int) -> Attempt:
+                    sensitivity_m_s_per_V: float, ranging_bursts: int,
+                    block_tensions_N: Sequence[float] = ()) -> Attempt:
     """One attempt at the current position: tension, bursts, tension, FRF, gate."""
     started = utc_now()
     tension_before = float(rig.load_cell.read_tension_N())
@@ -227,7 +261,8 @@ def measure_attempt(rig: Any, plan: ScanPlan, tension_nominal_N: float, command_
                        window=plan.acquisition.window, drive_unit="V", response_units=("m/s",))
     frf = FrfData(f_Hz=est.f_Hz, H1=est.H1[0], H2=est.H2[0], coherence=est.coherence[0],
                   reference="amplifier_input_V")
-    passed, reason, min_coh, metrics = gate(plan, tension_nominal_N, bursts, frf, tension_before, tension_after)
+    passed, reason, min_coh, metrics = gate(plan, tension_nominal_N, bursts, frf, tension_before, tension_after,
+                                            block_tensions_N)
     metrics.update({"drive_input_V_per_monitor_V": scale, "ranging_bursts": ranging_bursts,
                     "window": plan.acquisition.window})
     return Attempt(
@@ -241,7 +276,8 @@ def measure_attempt(rig: Any, plan: ScanPlan, tension_nominal_N: float, command_
 
 def measure_point(rig: Any, plan: ScanPlan, *, block: str, tension_nominal_N: float, point_index: int,
                   clock: SettleClock, command_V: np.ndarray | None = None,
-                  on_attempt: Callable[[int, Attempt], None] | None = None) -> PointRecord:
+                  on_attempt: Callable[[int, Attempt], None] | None = None,
+                  block_tensions_N: Sequence[float] = ()) -> PointRecord:
     """Measure one scan point through the whole state machine (see the module docstring).
 
     Parameters
@@ -261,6 +297,8 @@ def measure_point(rig: Any, plan: ScanPlan, *, block: str, tension_nominal_N: fl
         The drive waveform (default ``plan.drive_waveform()``); it is loaded into the source here.
     on_attempt : callable, optional
         Called with (attempt number, Attempt) after each attempt (progress display).
+    block_tensions_N : sequence of float, optional
+        Tensions of the points of this block measured before, in order [N] (block consistency).
 
     Returns
     -------
@@ -275,7 +313,7 @@ def measure_point(rig: Any, plan: ScanPlan, *, block: str, tension_nominal_N: fl
     attempts: list[Attempt] = []
     for k in range(plan.quality.max_retries + 1):
         sensitivity, ranging = auto_range(rig, plan)
-        attempt = measure_attempt(rig, plan, tension_nominal_N, command, sensitivity, ranging)
+        attempt = measure_attempt(rig, plan, tension_nominal_N, command, sensitivity, ranging, block_tensions_N)
         attempts.append(attempt)
         if on_attempt is not None:
             on_attempt(k, attempt)
@@ -287,6 +325,12 @@ def measure_point(rig: Any, plan: ScanPlan, *, block: str, tension_nominal_N: fl
         status = "ok" if len(attempts) == 1 else "retried"
         reason = "" if status == "ok" else f"passed at attempt {len(attempts)}; first rejection: {attempts[0].reason}"
         selected = len(attempts) - 1
+    elif last.quality.get("only_consistency_failed"):
+        # good data at a tension the block did not have: kept, and said so
+        status = "ok" if len(attempts) == 1 else "retried"
+        reason = FLAGGED + last.reason + (f" (after {len(attempts)} attempts)" if len(attempts) > 1 else "")
+        selected = len(attempts) - 1
+        log.warning("point %d (x = %.4f m) %s", point_index, x_m, reason)
     else:
         status = "failed"
         reason = f"{len(attempts)} attempt(s) rejected; last: {last.reason}"

@@ -141,6 +141,12 @@ class QualityGate:
         Accepted |reading - nominal| before and after the bursts, N.
     max_tension_drift_N : float
         Accepted |after - before| within one attempt, N.
+    max_tension_departure_N : float
+        Block consistency: accepted |point tension - running median of the block's last
+        ``RUNNING_MEDIAN_POINTS`` points|, N (a point tension is the mean of its two readings). A
+        point beyond it (a grip that slipped, a snag) is re-measured like any rejected attempt; if it
+        still departs and nothing else is wrong, it is kept and flagged with the reason: its data are
+        good, at its own tension, which the fit models point by point.
     check_monitor : bool
         Require the amplifier's monitor read-back to agree with gain x input (the amplifier's tolerance).
     max_retries : int
@@ -156,6 +162,7 @@ class QualityGate:
     min_coherence: float = 0.7
     tension_tolerance_N: float = 0.3
     max_tension_drift_N: float = 0.2
+    max_tension_departure_N: float = 0.1
     check_monitor: bool = True
     max_retries: int = 2
     coherence_quantile: float = 0.2
@@ -172,7 +179,7 @@ class QualityGate:
         if not (0.0 <= self.min_coherence <= 1.0):
             raise ConfigError("coherence threshold out of range", key="quality.min_coherence",
                               value=self.min_coherence, allowed="0 .. 1")
-        for name in ("tension_tolerance_N", "max_tension_drift_N"):
+        for name in ("tension_tolerance_N", "max_tension_drift_N", "max_tension_departure_N"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError("must be positive", key=f"quality.{name}", value=value, allowed="> 0 N")
@@ -314,7 +321,7 @@ class ScanPlan:
             f"  points [mm from left grip]: {xs_mm}",
             "  tensions [N]: " + ", ".join(f"{t:g}" for t in self.tensions_N)
             + f" (tolerance +/-{q.tension_tolerance_N:g} N, drift <= {q.max_tension_drift_N:g} N, "
-              f"settle {self.tension_settle_s:g} s)",
+              f"<= {q.max_tension_departure_N:g} N from the block's running median, settle {self.tension_settle_s:g} s)",
             f"  excitation: {ex.sweep} burst chirp {ex.f_start_Hz:g}-{ex.f_stop_Hz:g} Hz, {ex.amplitude_V:g} V peak, "
             f"{ex.burst_fraction:.0%} of the record, tapers {ex.taper_s * 1e3:g} ms",
             f"  acquisition: fs {acq.fs_Hz:g} Hz, record {acq.record_s:g} s ({acq.n_samples} samples, "

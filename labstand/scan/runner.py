@@ -230,12 +230,17 @@ def run_session(session: Session | None = None, *, out: str | Path | None = None
                                      tension_reading_N=established.reading_N, method=established.method,
                                      first_point=todo[block][0], resumed=len(todo[block]) < plan.n_points)
                 command = plan.drive_waveform()
+                # the block's point tensions so far (a resumed block starts from the archived ones)
+                block_tensions = [0.5 * (float(a["tension_before_N"]) + float(a["tension_after_N"]))
+                                  for a in archive.point_summaries(block)] if len(todo[block]) < plan.n_points else []
                 for index in todo[block]:
                     checkpoint()
                     label = f"{block} x={plan.x_m[index] * 1e3:.1f}mm"
                     meter.start_point(label)
                     record = measure_point(rig, plan, block=block, tension_nominal_N=tension, point_index=index,
-                                           clock=clock, command_V=command)
+                                           clock=clock, command_V=command, block_tensions_N=block_tensions)
+                    selected = record.selected
+                    block_tensions.append(0.5 * (selected.tension_before_N + selected.tension_after_N))
                     archive.write_point(record)
                     measured += 1
                     meter.point_done(label, record.status, record.retries)

@@ -20,6 +20,8 @@ Keys (every table optional except ``[session].rig``; defaults are the ScanPlan d
     settle_s = 10.0                  # wait after setting a tension
     tolerance_N = 0.3                # gate: |reading - nominal|
     max_drift_N = 0.2                # gate: |after - before| within an attempt
+    max_departure_N = 0.1            # gate: |point tension - running median of the block's last 5 points|;
+                                     # a point still beyond it after re-measuring is kept and flagged
 
     [excitation]                     # labstand.signals.ChirpSpec
     f_start_Hz = 0.1
@@ -80,7 +82,7 @@ SCHEMA: dict[str, dict[str, _Key]] = {
                "x_m": _Key("float_list", "a list of positions in m")},
     "tension": {"nominal_N": _Key("float_or_list", "a tension in N or a list of them"),
                 "settle_s": _Key("float", "0 .. 3600 s"), "tolerance_N": _Key("float", "> 0 N"),
-                "max_drift_N": _Key("float", "> 0 N")},
+                "max_drift_N": _Key("float", "> 0 N"), "max_departure_N": _Key("float", "> 0 N")},
     "excitation": {"f_start_Hz": _Key("float"), "f_stop_Hz": _Key("float"), "amplitude_V": _Key("float"),
                    "sweep": _Key("str", "'linear' or 'log'"), "burst_fraction": _Key("float"),
                    "taper_s": _Key("float")},
@@ -243,12 +245,13 @@ def session_from_mapping(data: Mapping[str, Any], *, file: str | Path | None = N
     excitation = _build(ChirpSpec, tables.get("excitation", {}), where, "excitation")
     acquisition = _build(AcquisitionSettings, tables.get("acquisition", {}), where, "acquisition")
     quality_values = dict(tables.get("quality", {}))
-    for src, dst in (("tolerance_N", "tension_tolerance_N"), ("max_drift_N", "max_tension_drift_N")):
+    tension_keys = {"tolerance_N": "tension_tolerance_N", "max_drift_N": "max_tension_drift_N",
+                    "max_departure_N": "max_tension_departure_N"}
+    for src, dst in tension_keys.items():
         if src in tension:
             quality_values[dst] = tension[src]
     if "band_Hz" in quality_values:
         quality_values["band_Hz"] = tuple(quality_values["band_Hz"])
-    tension_keys = {"tolerance_N": "tension_tolerance_N", "max_drift_N": "max_tension_drift_N"}
     try:
         quality = QualityGate(**quality_values)
     except ConfigError as exc:
@@ -282,7 +285,8 @@ def plan_tables(plan: ScanPlan) -> dict[str, dict[str, Any]]:
     return {
         "points": {"x_m": list(plan.x_m)},
         "tension": {"nominal_N": list(plan.tensions_N), "settle_s": plan.tension_settle_s,
-                    "tolerance_N": q.tension_tolerance_N, "max_drift_N": q.max_tension_drift_N},
+                    "tolerance_N": q.tension_tolerance_N, "max_drift_N": q.max_tension_drift_N,
+                    "max_departure_N": q.max_tension_departure_N},
         "excitation": asdict(plan.excitation),
         "acquisition": asdict(acq),
         "quality": {"band_Hz": list(q.band_Hz), "min_coherence": q.min_coherence, "max_retries": q.max_retries,
