@@ -1,12 +1,17 @@
-"""Time the fit of one 20-point archive, modal identification against sdypy-EMA, and Table 2 fits.
+"""Time the fit of one 20-point archive: analytic sensitivities against finite differences, our bounded
+Levenberg-Marquardt against scipy's least_squares, ``labstand fit`` as a process, identification against
+sdypy-EMA, and the Table 2 fits.
 
-Run: ``.venv/bin/python bench/bench_fit.py [--repeat N]`` (set ``OPENBLAS_NUM_THREADS=1`` on a
-shared machine: the model's matrices are small, and BLAS threads fighting for cores cost more
-than they give). Every figure is the best of N runs in this process.
+Run: ``OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_fit.py [--repeat N]`` (one BLAS thread: the
+matrices are small, and threads fighting for the cores of a shared machine cost more than they give).
+Every figure is the best of N runs in this process; the process figures are wall times of subprocesses
+(start-up and imports included), best of N.
 
-The archive is synthetic: the FRFs of a 256-element "true" strip whose tension, patch position
-and Kelvin-Voigt damping differ from the nominal model (9.4 N, 18 mm, twice the damping), with 1 %
-complex noise, written with :class:`labstand.archive.SessionArchive` as the orchestrator would.
+The archive is synthetic: the FRFs of a 256-element "true" strip whose tension, patch position and
+Kelvin-Voigt damping differ from the nominal model (9.4 N, 18 mm, twice the damping), with 1 % complex
+noise, written with :class:`labstand.archive.SessionArchive` as the orchestrator would. Its load-cell
+readings all say 9.4 N, so the default fit (``tension_model='loadcell'``) carries 19 per-point tension
+offsets besides the four parameters; ``tension_model='block'`` is the four alone.
 """
 
 from __future__ import annotations
@@ -14,6 +19,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import json
+import subprocess
+import sys
 import tempfile
 from dataclasses import replace
 from pathlib import Path
@@ -23,17 +31,22 @@ import numpy as np
 from labstand.archive import ArchivePlan, Attempt, BurstData, FrfData, PointRecord, SessionArchive, block_name, utc_now
 from labstand.fit.archive_fit import fit_archive
 from labstand.fit.frequencies import fit_frequency_table, paper_table
+from labstand.fit.frf_model import FrfModel
+from labstand.fit.lsq import least_squares_bounded
 from labstand.fit.modal_id import identify_modes
+from labstand.fit.parameters import ParameterVector
 from labstand.fit.update import DEFAULT_ELEMENTS
 from labstand.model import StripDesign, StripModel
 
 from _timing import best_of_with_result
 
+ROOT = Path(__file__).resolve().parents[1]
 X_M = np.linspace(0.01, 0.208, 20)
 F_HZ = np.arange(0.0, 400.0001, 0.25)
 NOMINAL = StripDesign()
 TRUE = replace(NOMINAL, tension_N=9.4, kv_damping_Pa_s=8e3,
                patch=replace(NOMINAL.patch, leading_edge_m=0.018, kv_damping_Pa_s=6e5))
+FREE = "tension,patch_position,kv_damping,actuator"
 
 
 def synthetic_frfs(noise_rel: float = 0.01, n_avg: int = 5, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -65,29 +78,92 @@ def sdypy_identify(H: np.ndarray) -> np.ndarray:
     from sdypy import EMA
 
     with contextlib.redirect_stderr(io.StringIO()):  # its progress bars ignore show_progress
-        return _sdypy_identify(EMA, H)
+        band = F_HZ > 0
+        model = EMA.Model(frf=H[:, band], freq=F_HZ[band], lower=5, upper=325, pol_order_high=40,
+                          frf_form="mobility")
+        model.get_poles(show_progress=False)
+        # the pitfall: a wide f_window lets a spurious low pole win for mode 1; keep it tight
+        model.select_closest_poles([67.0, 208.0, 274.0], f_window=3)
+        return np.asarray(model.nat_freq)
 
 
-def _sdypy_identify(EMA, H: np.ndarray) -> np.ndarray:
+def fit_line(label: str, t: float, fit) -> str:
+    r = fit.result
+    values = ", ".join(f"{p.name} {p.value:.7g}" for p in r.parameters)
+    return (f"{label:<44} {t:6.3f} s  model evaluations {r.stage_nfev}; {values}; sigma {r.sigma:.3f}")
 
-    band = F_HZ > 0
-    model = EMA.Model(frf=H[:, band], freq=F_HZ[band], lower=5, upper=325, pol_order_high=40, frf_form="mobility")
-    model.get_poles(show_progress=False)
-    # the pitfall: a wide f_window lets a spurious low pole win for mode 1; keep it tight
-    model.select_closest_poles([67.0, 208.0, 274.0], f_window=3)
-    return np.asarray(model.nat_freq)
+
+def solver_comparison(H: np.ndarray, coh: np.ndarray, repeat: int) -> None:
+    """Stage 3 alone (the FRF residual of the block model) by our solver and by scipy's, same start."""
+    from scipy.optimize import least_squares
+
+    ident = identify_modes(F_HZ, H, x_m=X_M, band_Hz=(5.0, 325.0), coherence=coh)
+    lines = np.flatnonzero((F_HZ >= 5) & (F_HZ <= 325))[::3]
+    vec = ParameterVector(TRUE.with_tension(9.45), ("tension_N", "patch_position_m", "kv_scale", "actuator_scale"))
+    W = np.sqrt(2 * 5 * coh[:, lines] / (1 - coh[:, lines]))
+    Hl = H[:, lines]
+    lo, hi = vec.bounds_vector()
+    theta0 = vec.to_vector(vec.initial)
+    theta0[3] += np.log(2.0)  # FRFs are per monitor volt: x100 PZT volts, the model starts at x50
+
+    def problem():
+        model = FrfModel(vec, X_M, F_HZ[lines], n_elements=DEFAULT_ELEMENTS, input_scale=50.0)
+
+        def both(th):
+            out = model.evaluate(th)
+            e = W * np.log(out.H / Hl)
+            Jc = W[..., None] * out.jacobian / out.H[..., None]
+            return (np.concatenate([e.real.ravel(), e.imag.ravel()]),
+                    np.vstack([Jc.real.reshape(-1, th.size), Jc.imag.reshape(-1, th.size)]))
+        return both
+
+    def ours():
+        return least_squares_bounded(theta0, lo, hi, fun_and_jac=problem(), max_nfev=60)
+
+    def scipy_trf():
+        both = problem()
+        cache = {}
+
+        def get(th):
+            key = th.tobytes()
+            if key not in cache:
+                cache.clear()
+                cache[key] = both(th)
+            return cache[key]
+        return least_squares(lambda th: get(th)[0], theta0, jac=lambda th: get(th)[1], bounds=(lo, hi), x_scale=1.0)
+
+    t_ours, a = best_of_with_result(ours, repeat)
+    t_scipy, b = best_of_with_result(scipy_trf, repeat)
+    print(f"stage 3 alone, {lines.size} lines, 4 parameters: labstand.fit.lsq {t_ours:.3f} s ({a.nfev} evaluations, "
+          f"cost {a.cost:.6g}); scipy least_squares (trf) {t_scipy:.3f} s ({b.nfev} evaluations, cost {b.cost:.6g}); "
+          f"largest difference of the solutions {np.max(np.abs(vec.to_values(a.x) / vec.to_values(b.x) - 1)):.1e} "
+          f"(relative); ident {ident.n_modes} modes")
+    for module in ("scipy.linalg", "scipy.optimize"):
+        t, out = best_of_with_result(lambda: subprocess.run(
+            [sys.executable, "-X", "importtime", "-c", f"import {module}"], capture_output=True, text=True), repeat)
+        total = [ln for ln in out.stderr.splitlines() if ln.rstrip().endswith(f"| {module}")]
+        us = int(total[-1].split("|")[1]) if total else 0
+        print(f"  import {module}: {us / 1e3:.0f} ms (cumulative, python -X importtime)")
+
+
+def process_time(argv: list[str], repeat: int) -> tuple[float, dict]:
+    t, proc = best_of_with_result(lambda: subprocess.run(argv, capture_output=True, text=True, cwd=ROOT), repeat)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(argv)} failed: {proc.stderr}")
+    return t, json.loads(proc.stdout) if proc.stdout.strip().startswith("{") else {}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--no-dry-run", action="store_true", help="skip the dry-run session and its fit")
     args = ap.parse_args()
     H, coh = synthetic_frfs()
     truth = StripModel(TRUE, 256).modes(3)
     print(f"truth: {np.round(truth.frequencies_Hz, 3)} Hz, zeta {np.round(100 * truth.damping_ratios, 3)} %")
 
-    t_ours, ident = best_of_with_result(lambda: identify_modes(F_HZ, H, x_m=X_M, band_Hz=(5.0, 325.0), coherence=coh),
-                            args.repeat)
+    t_ours, ident = best_of_with_result(lambda: identify_modes(F_HZ, H, x_m=X_M, band_Hz=(5.0, 325.0),
+                                                               coherence=coh), args.repeat)
     print(f"labstand LSCF+LSFD (orders 2..40, 20 points): {1e3 * t_ours:7.1f} ms  "
           f"f = {np.round(ident.frequencies_Hz, 3)} Hz")
     try:
@@ -98,19 +174,41 @@ def main() -> None:
         print("sdypy-EMA not installed: no peer timing")
 
     with tempfile.TemporaryDirectory() as tmp:
-        write_archive(Path(tmp) / "s", H, coh)
-        free = "tension,patch_position,kv_damping,actuator"
-        t_fit, fit = best_of_with_result(lambda: fit_archive(Path(tmp) / "s", free=free), args.repeat)
-        r = fit.result
-        print(f"fit of one 20-point archive ({free}; {r.n_lines} lines, {DEFAULT_ELEMENTS} elements, "
-              f"direct): {t_fit:.2f} s "
-              f"(target < 5 s); model evaluations {r.stage_nfev}")
+        archive = Path(tmp) / "s"
+        write_archive(archive, H, coh)
+        print(f"fit of one 20-point archive ({FREE}; {DEFAULT_ELEMENTS} elements):")
+        t_a, fit_a = best_of_with_result(lambda: fit_archive(archive, free=FREE, tension_model="block",
+                                                             bootstrap=0), args.repeat)
+        print(fit_line("  4 parameters, analytic sensitivities", t_a, fit_a))
+        t_fd, fit_fd = best_of_with_result(lambda: fit_archive(archive, free=FREE, tension_model="block",
+                                                               bootstrap=0, jacobian="fd"), args.repeat)
+        print(fit_line("  4 parameters, finite differences", t_fd, fit_fd)
+              + f"  (ratio fd/analytic {t_fd / t_a:.1f})")
+        diff = max(abs(p.value / q.value - 1) for p, q in zip(fit_a.result.parameters, fit_fd.result.parameters))
+        print(f"  analytic and finite-difference fits agree to {diff:.1e} (relative)")
+        t_d, fit_d = best_of_with_result(lambda: fit_archive(archive, free=FREE), args.repeat)
+        r = fit_d.result
+        print(fit_line("  defaults (per-point tensions, 200 bootstrap)", t_d, fit_d))
         for p in r.parameters:
-            print(f"  {p.name:<18} {p.value:.6g} ± {p.std:.2g} {p.unit}")
-        print("  MAC of modes 1-3:", [round(m.mac, 5) for m in r.modes], f"residual sigma {r.sigma:.3f}")
-        t64, fit64 = best_of_with_result(lambda: fit_archive(Path(tmp) / "s", free=free, n_elements=64), args.repeat)
-    print(f"same with 64 elements: {t64:.2f} s, " + ", ".join(
-        f"{p.name} {p.value:.6g}" for p in fit64.result.parameters) + f", residual sigma {fit64.result.sigma:.3f}")
+            print(f"    {p.name:<18} {p.value:.6g} ± {p.std:.2g} (model form {p.std_model_form:.2g}) "
+                  f"95 % [{p.interval_95[0]:.6g}, {p.interval_95[1]:.6g}] {p.unit}")
+        t_cli, doc = process_time([sys.executable, "-m", "labstand.cli", "fit", str(archive), "--free", FREE,
+                                   "--json"], args.repeat)
+        print(f"  labstand fit ARCHIVE --json (a process, defaults): {t_cli:.2f} s wall; elapsed_s in its JSON "
+              f"{doc.get('elapsed_s', float('nan')):.2f} s; ratio to the 4-parameter analytic fit {t_cli / t_a:.2f}")
+        solver_comparison(H, coh, args.repeat)
+
+    if not args.no_dry_run:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "dry"
+            subprocess.run([sys.executable, "-m", "labstand.cli", "run", str(ROOT / "sessions" / "dry_run.toml"),
+                            "--out", str(out), "--quiet", "--no-report"], check=True, cwd=ROOT, capture_output=True)
+            t_dry, doc = process_time([sys.executable, "-m", "labstand.cli", "fit", str(out), "--json"], args.repeat)
+            t_imp, _ = best_of_with_result(lambda: subprocess.run(
+                [sys.executable, "-c", "import labstand.cli.fit, labstand.fit.archive_fit"], check=True), args.repeat)
+            print(f"labstand fit <dry-run archive> --json: {t_dry:.2f} s wall (target <= 2 s), of which start-up and "
+                  f"imports {t_imp:.2f} s; elapsed_s {doc['elapsed_s']:.2f} s; "
+                  + ", ".join(f"{k} {v['value']:.6g}" for k, v in doc["parameters"].items()))
 
     for cal in ([10.5], None):
         t_tab, res = best_of_with_result(lambda: fit_frequency_table(paper_table(), calibrate_on=cal), args.repeat)

@@ -78,3 +78,32 @@ def test_archive_fit_json(capsys, tmp_path):
     assert doc["residual"]["rms"] > 0 and doc["block"] == "T10p50N"
     code, out, _ = run(capsys, "fit", str(tmp_path / "s"), "--free", "actuator")
     assert code == 0 and "actuator_scale" in out and "MAC" in out
+
+
+def test_archive_fit_options_and_json_interface(capsys, tmp_path):
+    truth = replace(TRUE, tension_N=10.2)
+    H, coh = measured(truth, pzt_volts_per_reference=100.0, seed=9)
+    _write_archive(tmp_path / "s", H, coh, tension_N=10.5, readings_N=(10.2, 10.2))
+    code, out, _ = run(capsys, "fit", str(tmp_path / "s"), "--free", "tension,actuator", "--exclude-points", "3,20",
+                       "--tension-model", "block", "--bootstrap", "40", "--json")
+    assert code == 0
+    doc = strict_json(out)
+    assert doc["excluded_points"] == [3, 20] and doc["n_points"] == 18
+    assert [p["number"] for p in doc["points"]] == [n for n in range(1, 21) if n not in (3, 20)]
+    assert doc["elapsed_s"] >= doc["fit_elapsed_s"] > 0
+    assert doc["tension"]["model"] == "block" and doc["tension"]["loadcell_offset_N"] == pytest.approx(
+        10.2 - doc["parameters"]["tension_N"]["value"])
+    lo, hi = doc["parameters"]["tension_N"]["interval_95"]
+    assert lo < doc["parameters"]["tension_N"]["value"] < hi
+    assert doc["uncertainty"]["bootstrap_replicates"] == 40
+    assert set(doc["identifiability"]) == {"not_identifiable", "correlation", "fisher_condition_number"}
+    # position and damping fixed off the truth: a poor model, some point stands out
+    assert doc["robust"]["loss"] == "huber" and doc["robust"]["scale"] == 3.0
+    assert set(doc["robust"]["downweighted"]) <= {p["number"] for p in doc["points"] if p["downweighted"]}
+    code, out, _ = run(capsys, "fit", str(tmp_path / "s"), "--free", "actuator", "--bootstrap", "0")
+    assert code == 0 and "95 % interval" in out and "(no bootstrap)" in out
+    for bad in ("0", "2,x", "-1"):
+        code, _, err = run(capsys, "fit", str(tmp_path / "s"), "--exclude-points", bad)
+        assert code == 2 and "point numbers" in err
+    code, _, err = run(capsys, "fit", str(tmp_path / "s"), "--exclude-points", "21")
+    assert code == 1 and "no such point" in err and "exclude_points" in err

@@ -24,13 +24,14 @@ NOISE_REL = 0.01
 N_AVERAGES = 5
 
 
-def measured(design: StripDesign, *, pzt_volts_per_reference: float = 50.0, seed: int = 3):
+def measured(design: StripDesign, *, pzt_volts_per_reference: float = 50.0, seed: int = 3,
+             noise_rel: float = NOISE_REL):
     """'Measured' H1 of the true design (256 elements: finer than the fitting model) with noise."""
     H = StripModel(design, 256).frf(X_M, F_HZ[1:], drive="amplifier", amplifier_gain=pzt_volts_per_reference)
     rng = np.random.default_rng(seed)
-    H = H * (1 + NOISE_REL * (rng.standard_normal(H.shape) + 1j * rng.standard_normal(H.shape)) / np.sqrt(2))
+    H = H * (1 + noise_rel * (rng.standard_normal(H.shape) + 1j * rng.standard_normal(H.shape)) / np.sqrt(2))
     # the H1 coherence that goes with that scatter over N_AVERAGES averages
-    coh = np.full(H.shape, 1.0 / (1.0 + N_AVERAGES * NOISE_REL ** 2))
+    coh = np.full(H.shape, 1.0 / (1.0 + N_AVERAGES * noise_rel ** 2))
     nan = np.full((X_M.size, 1), np.nan + 0j)
     return np.hstack([nan, H]), np.hstack([np.zeros((X_M.size, 1)), coh])
 
@@ -185,3 +186,110 @@ def test_archive_frfs_per_amplifier_input_volt(tmp_path):
     fit = fit_archive(tmp_path / "s", free="actuator", design=truth, max_nfev=5)
     assert fit.reference == "amplifier_input_V" and fit.input_scale == pytest.approx(50.0)
     assert fit.result.parameter("actuator_scale").value == pytest.approx(1.0, rel=0.01)
+
+
+# -- a day in the lab: points at their own tension, outliers, exclusions, identifiability, error bars ---------
+
+F_SHORT = np.arange(0.0, 330.0001, 0.5)
+X_SHORT = np.linspace(0.012, 0.206, 12)
+
+
+def measured_points(design: StripDesign, tensions_N, *, seed: int, noise_rel: float = NOISE_REL):
+    """H1 of 12 points, each measured at its own true tension (128 elements, as the fit)."""
+    rng = np.random.default_rng(seed)
+    rows = [StripModel(design.with_tension(t), 128).frf([x], F_SHORT[1:], amplifier_gain=50.0)[0]
+            for x, t in zip(X_SHORT, tensions_N)]
+    H = np.array(rows)
+    H = H * (1 + noise_rel * (rng.standard_normal(H.shape) + 1j * rng.standard_normal(H.shape)) / np.sqrt(2))
+    coh = np.full(H.shape, 1.0 / (1.0 + N_AVERAGES * noise_rel ** 2))
+    nan = np.full((X_SHORT.size, 1), np.nan + 0j)
+    return np.hstack([nan, H]), np.hstack([np.zeros((X_SHORT.size, 1)), coh])
+
+
+@pytest.fixture(scope="module")
+def creeping_block():
+    """A block that lost 0.12 N to creep over its 12 points; one point slipped 0.3 N for its own burst set."""
+    true_T = np.linspace(9.46, 9.34, X_SHORT.size)
+    true_T[7] -= 0.3
+    H, coh = measured_points(TRUE, true_T, seed=11)
+    readings = true_T + np.random.default_rng(12).normal(0.0, 0.014, true_T.size)
+    return true_T, readings, H, coh
+
+
+def _fit(H, coh, **kw):
+    kw = {"coherence": coh, "n_averages": N_AVERAGES, "design": NOMINAL, "free": "tension,patch_position,kv_damping,actuator",
+          "max_lines": 250, "bootstrap": 0, **kw}
+    return fit_frfs(F_SHORT, X_SHORT, H, **kw)
+
+
+def test_each_point_is_fitted_at_its_own_tension(creeping_block):
+    true_T, readings, H, coh = creeping_block
+    res = _fit(H, coh, tension_offsets_N=readings - readings.mean(), tension_offset_std_N=0.014, bootstrap=100)
+    t = res.parameter("tension_N")
+    assert t.value == pytest.approx(true_T.mean(), rel=2e-4)  # the block tension is the mean true tension
+    offsets = np.array([p.tension_offset_N for p in res.points])
+    assert np.max(np.abs(t.value + offsets - true_T)) < 0.005  # each point's own tension, from its FRF
+    assert res.parameter("patch_position_m").value == pytest.approx(0.018, abs=2e-5)
+    assert res.parameter("kv_scale").value == pytest.approx(2.0, rel=0.01)
+    assert res.downweighted_points == ()
+    # one tension for all: the slipped point and the creep leave a residual the per-point model does not
+    block = _fit(H, coh)
+    assert block.sigma > 2 * res.sigma
+    assert abs(block.parameter("kv_scale").value - 2.0) > abs(res.parameter("kv_scale").value - 2.0)
+    # the error bars: every interval holds its value; the true values are inside them
+    doc = res.as_dict()
+    for name, truth in (("tension_N", true_T.mean()), ("patch_position_m", 0.018), ("kv_scale", 2.0),
+                        ("actuator_scale", 1.0)):
+        lo, hi = doc["parameters"][name]["interval_95"]
+        assert lo < doc["parameters"][name]["value"] < hi and lo <= truth <= hi, name
+        assert doc["parameters"][name]["std_model_form"] > 0
+    corr = doc["identifiability"]["correlation"]
+    assert corr["tension_N"]["tension_N"] == pytest.approx(1.0) and corr["tension_N"]["patch_position_m"] == \
+        pytest.approx(corr["patch_position_m"]["tension_N"])
+    assert doc["identifiability"]["fisher_condition_number"] >= 1.0
+    assert res.bootstrap_replicates == 100 and doc["elapsed_s"] > 0
+
+
+def test_a_slipped_point_is_down_weighted_and_can_be_left_out(creeping_block):
+    true_T, _, H, coh = creeping_block
+    linear = _fit(H, coh, loss="linear")
+    robust = _fit(H, coh)  # huber
+    assert robust.downweighted_points == (8,)  # row 7, 1-based
+    p8 = [p for p in robust.points if p.number == 8][0]
+    assert p8.weight < 0.5 and p8.rms > 3 * np.median(robust.point_rms)
+    assert not any(p.downweighted for p in linear.points)
+    excluded = _fit(H, coh, exclude_points=[8])
+    assert excluded.excluded_points == (8,) and 8 not in [p.number for p in excluded.points]
+    for res in (robust, excluded):  # both are closer to the truth than the plain fit
+        assert abs(res.parameter("kv_scale").value - 2.0) < abs(linear.parameter("kv_scale").value - 2.0)
+    with pytest.raises(ConfigError, match="no such point") as info:
+        _fit(H, coh, exclude_points=[13])
+    assert info.value.key == "exclude_points" and "1 .. 12" in info.value.allowed
+    with pytest.raises(ConfigError, match="whole numbers"):
+        _fit(H, coh, exclude_points=[2.5])
+    with pytest.raises(ConfigError, match="at least 3 points"):
+        _fit(H, coh, exclude_points=list(range(1, 11)))
+    with pytest.raises(ConfigError, match="robust loss"):
+        _fit(H, coh, loss="cauchy")
+
+
+def test_a_parameter_below_the_noise_is_held_at_its_prior():
+    """The bare strip's Kelvin-Voigt term moves modal damping by < 0.2 % for a factor 2: with 5 % noise on each
+    line (the simulated rig's is about that) it is not identifiable. (With 1 % it is, to ~10 %.)"""
+    H, coh = measured(TRUE, seed=4, noise_rel=0.05)
+    res = fit_frfs(F_HZ, X_M, H, coherence=coh, n_averages=N_AVERAGES, design=NOMINAL.with_tension(9.4),
+                   free="tension,patch_position,kv_patch,kv_strip,actuator", max_lines=250, bootstrap=0)
+    strip = res.parameter("kv_strip_Pa_s")
+    assert not strip.identifiable and strip.value == NOMINAL.kv_damping_Pa_s and not strip.at_bound
+    assert "not identifiable" in strip.note and "factor 2" in strip.note
+    assert res.not_identifiable == ("kv_strip_Pa_s",)
+    assert "kv_strip_Pa_s" not in res.fitted_names and res.correlation.shape == (4, 4)
+    patch = res.parameter("kv_patch_Pa_s")
+    assert patch.identifiable and patch.value == pytest.approx(2 * NOMINAL.patch.kv_damping_Pa_s, rel=0.01)
+    # holding the strip's term at its prior (truth: twice that) widens the patch's model-form error bar
+    assert patch.std_model_form > patch.std
+    doc = res.as_dict()["parameters"]["kv_strip_Pa_s"]
+    assert doc["identifiable"] is False and doc["std"] is None
+    forced = fit_frfs(F_HZ, X_M, H, coherence=coh, n_averages=N_AVERAGES, design=NOMINAL.with_tension(9.4),
+                      free="kv_patch,kv_strip", max_lines=250, bootstrap=0, identifiability=False, max_nfev=15)
+    assert forced.parameter("kv_strip_Pa_s").identifiable

@@ -523,3 +523,44 @@ def test_progress_line():
     lines = buf.getvalue().splitlines()
     assert lines[0].startswith("[#####...............] point 1/4") and "ETA" in lines[0]
     assert "point 2/4" in lines[1] and "retries 1" in lines[1]
+
+
+# ------------------------------------------------------------------------------- block consistency
+
+def test_a_point_whose_tension_departs_from_the_block_is_remeasured_then_kept_and_flagged(tmp_path, monkeypatch):
+    bench = Bench()
+    slipped = {4: 10.25}  # the 4th point sits at a grip slip that lets go again before the 5th
+
+    def move_to(self, x_m: float) -> None:
+        self.world.moves.append(float(x_m))
+        self.world.x_m = float(x_m)
+        self.world.tension_N = slipped.get(len(self.world.moves), 10.5)
+
+    monkeypatch.setattr(ROLE_CLASSES["scan_stage"], "move_to", move_to)
+    body = "[points]\nx_m = [0.03, 0.06, 0.09, 0.12, 0.15, 0.18]\n"
+    text = write_session(tmp_path).read_text().replace("[points]\nx_m = [0.03, 0.08, 0.13]\n", body)
+    (tmp_path / "s.toml").write_text(text)
+    result = run(tmp_path, bench, load_session(tmp_path / "s.toml"))
+    status = [(p.status, p.retries) for p in result.points]
+    assert status == [("ok", 0)] * 3 + [("retried", 2)] + [("ok", 0)] * 2
+    flagged = result.points[3]
+    assert flagged.reason.startswith("flagged: tension 10.250 N departs from the block's running median 10.500 N "
+                                     "(last 3 points) by -0.250 N, more than 0.1 N")
+    assert flagged.reason.endswith("(after 3 attempts)")
+    record = SessionArchive.open(result.archive).point("T10p50N", 3)
+    assert record.selected.quality["tension_consistent"] is False and record.frf is not None
+    assert record.selected.quality["block_median_tension_N"] == pytest.approx(10.5)
+    good = SessionArchive.open(result.archive).point("T10p50N", 4)
+    assert good.selected.quality["tension_consistent"] is True
+
+
+@pytest.mark.parametrize("value", ["0.0", "-0.1", "nan", "inf"])
+def test_the_block_consistency_limit_cannot_be_switched_off(tmp_path, value):
+    path = write_session(tmp_path, "max_departure_N = " + value + "\n")
+    text = path.read_text().replace("[tension]\nnominal_N = 10.5\nsettle_s = 1.0\nmax_departure_N",
+                                    "[tension]\nnominal_N = 10.5\nsettle_s = 1.0\nmax_departure_N")
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_session(path)
+    assert info.value.key == "tension.max_departure_N" and "> 0 N" in info.value.allowed
+    assert str(path) in str(info.value)

@@ -148,6 +148,33 @@ def test_tension_jump_at_a_time_fires_once_on_the_virtual_clock():
     assert world.read_state()["faults"][0]["delta_N"] == -0.3
 
 
+def test_a_grip_that_slips_and_reseats_recovers_after_its_duration(tmp_path):
+    from labstand.sim.config import WorldConfig
+    from labstand.sim.world import SimWorld
+
+    world = SimWorld(WorldConfig(tension_N=10.5, tension_jump_N=-0.25, tension_jump_at_move=2,
+                                 tension_jump_duration_s=30.0, n_elements=16))
+    world.note_move()
+    world.clock.advance(10.0)
+    world.note_move()                        # the slip
+    assert world.tension_N() == pytest.approx(10.25)
+    world.clock.advance(29.9)
+    assert world.tension_N() == pytest.approx(10.25)
+    world.clock.advance(0.2)
+    assert world.tension_N() == pytest.approx(10.5)
+    jump = [e for e in world.fault_log if e.kind == "tension_jump"][0]
+    assert jump.detail["duration_s"] == 30.0
+    # the rig-file key is checked like every world key
+    with pytest.raises(ConfigError, match="tension_jump_duration_s"):
+        load_rig(_written(tmp_path, "tension_jump_duration_s = -1.0"))
+
+
+def _written(tmp_path, world_line: str):
+    path = tmp_path / "jump.toml"
+    path.write_text(SIM.read_text().replace("[daq.world]\n", "[daq.world]\n" + world_line + "\n"))
+    return path
+
+
 def test_random_speckle_dropouts_are_logged_like_scripted_ones():
     from labstand.sim.config import VibrometerConfig, WorldConfig
     from labstand.sim.world import SimWorld

@@ -227,8 +227,7 @@ class FrfModel:
         per_point = bool(np.any(delta != 0.0))
         want_T = per_point or tension_derivative
         n_free = theta.size
-        # every direction is needed even without a Jacobian: the modes are followed along them
-        derivs = self._derivatives(design, parts, theta, basis)
+        derivs = self._derivatives(design, parts, theta, basis) if jacobian else []
         if want_T:
             derivs = derivs + [ModelDerivative(stiffness=parts.tension_unit)]
         lam, psi = self._follow_modes(design, model, theta)
@@ -294,7 +293,7 @@ class FrfModel:
             dl = np.broadcast_to(dlam.T[None, :, :], (r.shape[0], n_dir, r.shape[1])).copy()
             if want_T:
                 # lam_T itself moves with the point's offset: carry it to the point's tension
-                for p, name in enumerate(self.vec.free):
+                for p, name in enumerate(self.vec.free if jacobian else ()):
                     if name == "tension_N":
                         dl[:, p, :] += self.vec.params[p].scale * lam_TT[None, :] * delta[:, None]
                 dl[:, iT, :] += lam_TT[None, :] * delta[:, None]
@@ -307,7 +306,7 @@ class FrfModel:
             if want_T and tension_derivative:
                 dT = dG[:, iT, :]
         return ModelFrf(H=H, jacobian=J, tension_derivative=dT, eigenvalues=lam,
-                        eigenvalue_jacobian=dlam[:, :n_free])
+                        eigenvalue_jacobian=dlam[:, :n_free] if jacobian else np.zeros((lam.size, 0), complex))
 
     def _exact_at_extremes(self, model: BandModel, parts: StripParts, basis: np.ndarray, psi: np.ndarray,
                            dpsi_T: np.ndarray, lam_series, r: np.ndarray, dr_T: np.ndarray,

@@ -121,6 +121,11 @@ def least_squares_bounded(x0, lower, upper, *, fun_and_jac: ResidualAndJacobian 
             message = "step below tolerance"
             break
         predicted = -(g @ dx + 0.5 * dx @ A @ dx)
+        if predicted <= ftol * cost and mu <= 1.0:
+            # the undamped model promises less than the tolerance: converged (trying would only
+            # compare round-off)
+            message = "predicted reduction below tolerance"
+            break
         r_new, J_new = evaluate(x_new)
         cost_new = 0.5 * float(r_new @ r_new)
         actual = cost - cost_new
