@@ -1,11 +1,17 @@
-"""End to end: a simulated session whose true strip is off the nominal model, measured by
-``labstand run`` on the simulated rig, archived, and recovered by the model update (issue 6).
+"""End to end: a simulated lab day whose true strip is off the nominal model, measured by ``labstand run``
+on the simulated rig, archived, and recovered by the model update (issues 6 and 15).
 
-Truth: 9.4 N, patch leading edge 18 mm, both Kelvin-Voigt coefficients doubled. The session asks
-for 9.6 N and the simulated tensioner sets it by the load cell, which reads 0.2 N high (its offset),
-so the strip truly carries 9.4 N while every reading says 9.6 N. The fit starts from the nominal
-model (StripDesign defaults: 16 mm, 4e3 / 3e5 Pa s) at the nominal 9.6 N, with no load-cell prior
-(the prior is exactly what is wrong here).
+Truth: 9.4 N (the session asks for 9.6 N and the simulated tensioner sets it by the load cell, which
+reads 0.2 N high), patch leading edge 18 mm, both Kelvin-Voigt coefficients doubled, 5 % more actuator.
+The day: the Kapton creeps 0.11 N (time constant 5 min), a grip slips 0.25 N for good at the 6th move,
+and the vibrometer is driven into over-range at the 3rd. The fit starts from the nominal model
+(StripDesign defaults: 16 mm, 4e3 / 3e5 Pa s) at the nominal 9.6 N, with no load-cell prior (the prior
+is exactly what is wrong here). The truth it is judged against is the simulated world's own, burst by
+burst (tests/fit_cases.py), so changes to how the world runs move the numbers, not the verdict.
+
+The world runs at high fidelity (64 elements with every mode, oversample 16: see
+bench/bench_fit_acceptance.py for what the default settings add) and the fit uses the same 64
+elements; bench/bench_fit_acceptance.py runs six such days at 128 elements.
 """
 
 from pathlib import Path
@@ -13,89 +19,79 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fit_cases import SimCase, run_case
 from labstand.archive import SessionArchive
 from labstand.fit import fit_archive
-from labstand.model import StripDesign, StripModel
+from labstand.model import StripModel
 from labstand.report.modal import drive_scale
-from labstand.scan import load_session, run_session
 
-ROOT = Path(__file__).resolve().parents[1]
-SIM_RIG = ROOT / "sessions" / "rigs" / "sim.toml"
-TRUE_TENSION_N, TRUE_EDGE_M, KV_FACTOR = 9.4, 0.018, 2.0
+CASE = SimCase("acceptance", seed=94, nominal_N=9.6, loadcell_offset_N=0.2, edge_m=0.018, kv_factor=2.0,
+               actuator=1.05, creep_N=0.11, creep_time_constant_s=300.0, jump_N=-0.25, jump_at_move=6,
+               faults={"vibrometer": {"overrange_at_move": 3}}, points=10, averages=4,
+               oversample=16, n_modes=62, n_elements=64)
+N_ELEMENTS = 64
 
 
 @pytest.fixture(scope="module")
-def archive_dir(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("acceptance")
-    nominal = StripDesign()
-    rig = SIM_RIG.read_text()
-    truth = {
-        "offset_N = 0.0 ": "offset_N = 0.2 ",
-        "leading_edge_m = 0.0165": f"leading_edge_m = {TRUE_EDGE_M}",
-        "strip_kv_damping_Pa_s = 5.0e3": f"strip_kv_damping_Pa_s = {KV_FACTOR * nominal.kv_damping_Pa_s}",
-        "patch_kv_damping_Pa_s = 3.5e5": f"patch_kv_damping_Pa_s = {KV_FACTOR * nominal.patch.kv_damping_Pa_s}",
-        "actuator_scale = 1.1": "actuator_scale = 1.0",
-        "creep_N = 0.05": "creep_N = 0.0",
-    }
-    for old, new in truth.items():
-        assert old in rig, f"sessions/rigs/sim.toml no longer has {old!r}"
-        rig = rig.replace(old, new)
-    (tmp / "truth.toml").write_text(rig)
-    (tmp / "session.toml").write_text(f"""
-[session]
-name = "acceptance"
-rig = "{(tmp / 'truth.toml').as_posix()}"
-seed = 94
-[points]
-count = 20
-[tension]
-nominal_N = 9.6
-tolerance_N = 0.3
-settle_s = 1.0
-[acquisition]
-fs_Hz = 2048.0
-record_s = 4.0
-averages = 6
-[quality]
-band_Hz = [50.0, 320.0]
-min_coherence = 0.7
-coherence_quantile = 0.2
-max_retries = 1
-""")
-    result = run_session(load_session(tmp / "session.toml"), out=tmp / "archive", progress=False)
-    assert result.simulated and result.status == "complete"
-    assert sum(p.status in ("ok", "retried") for p in result.points) >= 16
-    return result.archive
+def day(tmp_path_factory):
+    return run_case(CASE, tmp_path_factory.mktemp("acceptance"))
 
 
-def test_fit_recovers_the_simulated_truth(archive_dir):
-    archive = SessionArchive.open(archive_dir)
+@pytest.fixture(scope="module")
+def fit(day):
+    return fit_archive(day.archive, n_elements=N_ELEMENTS)
+
+
+def test_fit_recovers_the_simulated_truth(day, fit):
+    archive = SessionArchive.open(day.archive)
     readings = [s["tension_before_N"] for s in archive.point_summaries(archive.blocks()[0])]
-    assert np.mean(readings) == pytest.approx(9.6, abs=0.03)  # the load cell says 9.6 N
-    fit = fit_archive(archive_dir, free="tension,patch_position,kv_scale,actuator")
+    assert np.mean(readings[:4]) == pytest.approx(9.6, abs=0.05)  # the load cell says 9.6 N
+    assert any(f["kind"] == "tension_jump" for f in day.faults)
     r = fit.result
-    assert r.parameter("tension_N").value == pytest.approx(TRUE_TENSION_N, rel=0.01)
-    assert r.parameter("patch_position_m").value == pytest.approx(TRUE_EDGE_M, abs=1e-3)
-    assert r.parameter("kv_scale").value == pytest.approx(KV_FACTOR, rel=0.10)
-    assert r.parameter("actuator_scale").value == pytest.approx(1.0, rel=0.05)
-    assert len(r.modes) >= 3
-    assert all(m.mac > 0.99 for m in r.modes[:3])
-    # every parameter moved off its nominal start toward the truth, and none sits at a bound
+    truth = {"tension_N": day.block_truth_N([p.x_m for p in r.points]), "patch_position_m": CASE.edge_m,
+             "kv_scale": CASE.kv_factor, "actuator_scale": CASE.actuator}
+    assert r.parameter("tension_N").value == pytest.approx(truth["tension_N"], rel=1e-3)
+    assert r.parameter("patch_position_m").value == pytest.approx(CASE.edge_m, abs=1e-4)
+    assert r.parameter("kv_scale").value == pytest.approx(CASE.kv_factor, rel=0.02)
+    assert r.parameter("actuator_scale").value == pytest.approx(CASE.actuator, rel=0.005)
+    # honest error bars: the truth inside every 95 % interval
+    for name, value in truth.items():
+        lo, hi = r.parameter(name).interval_95
+        assert lo <= value <= hi, (name, lo, value, hi)
+    assert r.bootstrap_resampled_bursts
+    # each point at its own tension: the slip and the creep, point by point, to a few mN
+    own = np.array([day.point_truth_N(p.x_m, CASE.averages) for p in r.points])
+    fitted = r.parameter("tension_N").value + np.array([p.tension_offset_N for p in r.points])
+    assert np.max(np.abs(fitted - own)) < 0.005
+    assert own.max() - own.min() > 0.3  # the day really moved the tension that much
+    # the scan flagged the points right after the slip, and the fit reports them (kept, not outliers)
+    assert fit.flagged_points and all("departs from the block's running median" in why for _, why in fit.flagged_points)
+    assert not r.downweighted_points
+    assert len(r.modes) >= 3 and all(m.mac > 0.95 for m in r.modes[:3])  # shapes from 10 points
     assert not any(p.at_bound for p in r.parameters)
 
 
-def test_measured_and_model_levels_agree_through_the_drive_reference(archive_dir):
+def test_the_bare_strips_damping_is_reported_as_not_identifiable(day):
+    r = fit_archive(day.archive, n_elements=N_ELEMENTS, free="tension,patch_position,kv_patch,kv_strip,actuator",
+                    bootstrap=50).result
+    strip = r.parameter("kv_strip_Pa_s")
+    assert not strip.identifiable and not strip.at_bound and "not identifiable" in strip.note
+    patch = r.parameter("kv_patch_Pa_s")
+    lo, hi = patch.interval_95
+    assert patch.value == pytest.approx(CASE.kv_factor * 3e5, rel=0.02) and lo <= CASE.kv_factor * 3e5 <= hi
+
+
+def test_measured_and_model_levels_agree_through_the_drive_reference(day, fit):
     # what the report does: the FRF's reference decides how the model is driven
-    archive = SessionArchive.open(archive_dir)
+    archive = SessionArchive.open(day.archive)
     block = archive.blocks()[0]
     point = min(archive.points(block), key=lambda p: abs(p.x_m - 0.084))
     frf = point.frf
     scale = drive_scale(frf.reference, archive.metadata.rig_config)
-    fit = fit_archive(archive_dir, free="tension,patch_position,kv_scale,actuator")
-
-    model = StripModel(fit.result.design, 128)
+    model = StripModel(fit.result.design, N_ELEMENTS)
     sel = (frf.f_Hz > 50) & (frf.f_Hz < 320) & (frf.coherence > 0.95)
     H_model = scale.factor * model.frf([point.x_m], frf.f_Hz[sel], drive=scale.drive,
                                        amplifier_gain=scale.amplifier_gain)[0]
     level_dB = 20 * np.log10(np.abs(frf.H1[sel]) / np.abs(H_model))
     assert abs(np.median(level_dB)) < 0.5, np.median(level_dB)
+    assert Path(day.archive).is_dir()

@@ -223,14 +223,18 @@ def read_point_file(path: Path) -> PointRecord:
             raise DataFormatError(f"{path}: inconsistent contents: {exc}") from exc
 
 
-def read_point_frf(path: Path) -> tuple[dict[str, Any], FrfData | None]:
-    """The root attributes and the selected FRF of a point file, without reading any raw burst."""
+def read_point_frf(path: Path, root_attrs: dict[str, Any] | None = None) -> tuple[dict[str, Any], FrfData | None]:
+    """The root attributes and the selected FRF of a point file, without reading any raw burst.
+
+    ``root_attrs`` are the root attributes if already read (:func:`read_point_summary`), to skip that.
+    """
     path = Path(path)
     with _open(path) as f:
-        fmt = _attr(path, f, "format")
-        if fmt != POINT_FORMAT:
-            raise DataFormatError(f"{path}: format {fmt!r}, expected {POINT_FORMAT!r}")
-        attrs = _all_attrs(f)
+        if root_attrs is None:
+            fmt = _attr(path, f, "format")
+            if fmt != POINT_FORMAT:
+                raise DataFormatError(f"{path}: format {fmt!r}, expected {POINT_FORMAT!r}")
+        attrs = _all_attrs(f) if root_attrs is None else dict(root_attrs)
         selected = _selected_attempt(path, f, attrs)
         if selected is not None:
             # the readings around the bursts the FRF was computed from (the root ones span all attempts)

@@ -196,6 +196,8 @@ class SessionArchive:
         self._journal: Journal | None = None
         self._lock: _WriteLock | None = None
         self._closed = False
+        # root attributes of the point files read so far: a finished point file never changes
+        self._summaries: dict[Path, dict[str, Any]] = {}
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -331,7 +333,7 @@ class SessionArchive:
                 raise DataFormatError(f"{self.directory / BLOCKS_DIR / name}: block not in the plan "
                                       f"({', '.join(self.plan.block_names)})")
             for index, path in self._point_paths(name).items():
-                summary = read_point_summary(path)
+                summary = self._summary(path)
                 if summary.get("block") != name or summary.get("point_index") != index:
                     raise DataFormatError(f"{path}: says block {summary.get('block')!r} point "
                                           f"{summary.get('point_index')!r}, but its name says {name!r} point {index}")
@@ -500,10 +502,15 @@ class SessionArchive:
         self._check_block(block)
         return [read_point_file(path) for path in self._point_paths(block).values()]
 
+    def _summary(self, path: Path) -> dict[str, Any]:
+        if path not in self._summaries:
+            self._summaries[path] = read_point_summary(path)
+        return dict(self._summaries[path])
+
     def point_summaries(self, block: str) -> list[dict[str, Any]]:
         """Root attributes of each finished point of ``block`` (no data read), sorted by point index."""
         self._check_block(block)
-        return [read_point_summary(path) for path in self._point_paths(block).values()]
+        return [self._summary(path) for path in self._point_paths(block).values()]
 
     def point_frfs(self, block: str, *, include_failed: bool = False) -> list[tuple[dict[str, Any], FrfData]]:
         """(root attributes, selected FRF) of each finished point of ``block`` that has an FRF, by index.
@@ -514,7 +521,7 @@ class SessionArchive:
         self._check_block(block)
         pairs = []
         for path in self._point_paths(block).values():
-            attrs, frf = read_point_frf(path)
+            attrs, frf = read_point_frf(path, root_attrs=self._summaries.get(path))
             if frf is not None and (include_failed or attrs["status"] != "failed"):
                 attrs["file"] = str(path)
                 pairs.append((attrs, frf))

@@ -230,7 +230,7 @@ def _burst_spectra(archive: SessionArchive, block: str, pairs, reference: str, e
     n_max = max(r[2] for r in rows)
     n_f = rows[0][0].shape[1]
     S_num = np.zeros((len(rows), n_max, n_f), complex)
-    S_den = np.zeros((len(rows), n_max, n_f), complex)
+    S_den = np.zeros((len(rows), n_max, n_f), float if estimator == "H1" else complex)
     for i, (fx, den, n) in enumerate(rows):
         S_num[i, :n], S_den[i, :n] = (fx, den) if estimator == "H1" else (den, fx.conj())
     return BurstSpectra(S_fx=S_num, S_ff=S_den, n_bursts=np.array([r[2] for r in rows]))

@@ -206,7 +206,7 @@ class _LscfSystem:
         z, lam = z[keep], lam[keep]
         # residue of N_o/D at z_r: the participation of each output in pole r
         dD = np.polyval(np.polyder(alpha[::-1]), z)
-        num = np.array([np.polyval(b[::-1], z) for b in beta])  # (n_out, n_poles)
+        num = beta @ z[None, :] ** np.arange(beta.shape[1])[:, None]  # (n_out, n_poles): every output at once
         return lam, num / dD[None, :]
 
 

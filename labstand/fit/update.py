@@ -305,17 +305,23 @@ class BurstSpectra:
         """The same spectra at some lines only (what the bootstrap resamples)."""
         return BurstSpectra(S_fx=self.S_fx[:, :, lines], S_ff=self.S_ff[:, :, lines], n_bursts=self.n_bursts)
 
-    def resampled_H1(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """(n, n_points, n_f) H1 of n resamples: bursts drawn with replacement within each point."""
+    def resampled_log_H(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """log|H| and arg H (each (n, n_points, n_f)) of n resamples: bursts drawn with replacement
+        within each point. With a real denominator (H1) no complex arithmetic is needed."""
         n_points, n_max = self.S_fx.shape[:2]
-        counts = np.zeros((n, n_points, n_max))
+        counts = np.zeros((n_points, n, n_max))
         for i, nb in enumerate(self.n_bursts):
-            counts[:, i, :nb] = rng.multinomial(int(nb), np.full(int(nb), 1.0 / nb), size=n)
-        c = counts.transpose(1, 0, 2).astype(self.S_fx.dtype)         # (point, replicate, burst)
-        fx = np.matmul(c, self.S_fx).transpose(1, 0, 2)
-        ff = np.matmul(c, self.S_ff).transpose(1, 0, 2)
+            counts[i, :, :nb] = rng.multinomial(int(nb), np.full(int(nb), 1.0 / nb), size=n)
+        a = np.matmul(counts, self.S_fx.real)
+        b = np.matmul(counts, self.S_fx.imag)
         with np.errstate(divide="ignore", invalid="ignore"):
-            return fx / ff
+            if np.iscomplexobj(self.S_ff):
+                H = (a + 1j * b) / (np.matmul(counts, self.S_ff.real) + 1j * np.matmul(counts, self.S_ff.imag))
+                log_abs, arg = np.log(np.abs(H)), np.angle(H)
+            else:
+                log_abs = 0.5 * np.log(a * a + b * b) - np.log(np.matmul(counts, self.S_ff))
+                arg = np.arctan2(b, a)
+        return log_abs.transpose(1, 0, 2), arg.transpose(1, 0, 2)
 
 
 def _fit_lines(f: np.ndarray, band: np.ndarray, ident: ModalIdentification, max_lines: int) -> np.ndarray:
@@ -616,14 +622,18 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
         r = np.stack([e.real, e.imag], axis=-1)
         if not want_jac:
             return r, None
-        Jc = out.jacobian
-        if layout.n:
-            Jc = np.concatenate([Jc, out.tension_derivative[:, :, None] * layout.offset_jacobian()[:, None, :]],
-                                axis=2)
+        # d log H = dH / H, weighted like the residual (0 where the model or the measurement has no value)
         with np.errstate(divide="ignore", invalid="ignore"):
-            Jc = np.where(np.isfinite(out.H)[..., None] & (out.H != 0)[..., None], Jc / out.H[..., None], 0.0)
-        Jc = sw[..., None] * Jc
-        return r, np.stack([Jc.real, Jc.imag], axis=2)
+            scale = np.where(np.isfinite(out.H) & (out.H != 0), sw / out.H, 0.0)
+        J = np.empty(r.shape + (n_total,))
+        Jd = out.jacobian * scale[..., None]
+        J[:, :, 0, :n_design], J[:, :, 1, :n_design] = Jd.real, Jd.imag
+        if layout.n:
+            # the tension variables act through each point's own tension: one column per point, real mixing
+            g = out.tension_derivative * scale
+            mix = layout.offset_jacobian()[:, None, :]
+            J[:, :, 0, n_design:], J[:, :, 1, n_design:] = g.real[..., None] * mix, g.imag[..., None] * mix
+        return r, J
 
     def priors(th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Prior residuals (load-cell tension, per-point readings) and their Jacobian rows."""
@@ -666,9 +676,24 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     evaluations = 0
     s_scale = 1.0  # residual scale the identifiability test uses: the noise before the fit, then the fit's
 
-    def hold_unidentifiable() -> bool:
+    def hold_unidentifiable(fitted: bool) -> bool:
+        """Hold the parameters the data cannot pin down. Before the fit the test is on the noise alone;
+        after it on the model-form covariance too: a parameter whose effect hides in the residual's
+        structure (it would only chase the model-form error, to any value) is as unknown as one below
+        the noise."""
         nonlocal evaluations
-        held = _not_identifiable(stacked(th_full, active)[1], s_scale, vec, n_design, active)
+        J_active = stacked(th_full, active)[1]
+        cov = None
+        if fitted:
+            r_c, J_c = cells_at(th_full)
+            pr_, pj_ = priors(th_full)
+            pj_ = pj_[:, active]
+            m = r_c.size + pr_.size
+            s2_ = float((r_c.ravel() @ r_c.ravel() + pr_ @ pr_) / max(m - int(active.sum()), 1))
+            _, cov_c, cov_mf_, _, _ = unc.covariances(unc.CellResidual(r=r_c, J=J_c[..., active]), s2_,
+                                                      pj_.T @ pj_)
+            cov = np.maximum(np.diag(cov_c), np.diag(cov_mf_))
+        held = _not_identifiable(J_active, s_scale, vec, n_design, active, variances=cov)
         evaluations += 1
         for k, why in held.items():
             active[k], th_full[k] = False, theta0[k]
@@ -677,7 +702,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
         return bool(held)
 
     if identifiability:
-        hold_unidentifiable()
+        hold_unidentifiable(fitted=False)
     for _round in range(8):
         th_full, calls = solve(th_full, active)
         evaluations += calls
@@ -688,7 +713,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
         point_w = new_w
         if identifiability:
             s_scale = max(1.0, float(np.sqrt(np.mean(r ** 2))))
-            changed = hold_unidentifiable() or changed
+            changed = hold_unidentifiable(fitted=True) or changed
         if not changed:
             break
     nfev["frf"] = evaluations
@@ -720,11 +745,15 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
         model_H = model_at(th_full, False).H
 
         at_lines = burst_spectra.at_lines(lines) if burst_spectra is not None else None
+        log_model = np.log(model_H) - (1j * np.pi if flipped else 0.0)  # -H1 when the FRFs were flipped
+        sw = np.sqrt(point_w)[:, None] * W
 
         def burst_residuals(rng: np.random.Generator, n: int) -> np.ndarray:
-            H1 = at_lines.resampled_H1(rng, n)
-            e = (np.sqrt(point_w)[:, None] * W)[None] * _log_ratio(model_H[None], -H1 if flipped else H1)
-            return np.stack([e.real, e.imag], axis=-1)
+            log_abs, arg = at_lines.resampled_log_H(rng, n)
+            with np.errstate(invalid="ignore"):
+                out = np.stack([sw * (log_model.real - log_abs),
+                                sw * ((log_model.imag - arg + np.pi) % (2 * np.pi) - np.pi)], axis=-1)
+            return np.nan_to_num(out, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
 
         replicates = th_full[active] + unc.bootstrap(
             cells, extra_cov=cov_mf - cov_cl, prior=prior, n_replicates=int(bootstrap), seed=seed,
@@ -872,15 +901,16 @@ def _pinv_safe(A: np.ndarray) -> np.ndarray:
 
 
 def _not_identifiable(J: np.ndarray, s: float, vec: ParameterVector, n_design: int,
-                      active: np.ndarray) -> dict[int, str]:
+                      active: np.ndarray, variances: np.ndarray | None = None) -> dict[int, str]:
     """Design parameters (indices into the full vector) the data cannot pin down, with the reason.
 
     ``J`` holds the active columns; ``s`` the residual scale. Each parameter's one-sigma range from
-    the data alone (the Schur complement, so correlations count) is compared with its span.
+    the data alone (the Schur complement, so correlations count), or from ``variances`` (of the active
+    search variables) when given, is compared with its span.
     """
     idx = np.flatnonzero(active)
     F = J.T @ J / (s * s)
-    cov = _pinv_safe(F)
+    cov = _pinv_safe(F) if variances is None else np.diag(variances)
     out: dict[int, str] = {}
     for j, k in enumerate(idx):
         if k >= n_design:
@@ -892,5 +922,6 @@ def _not_identifiable(J: np.ndarray, s: float, vec: ParameterVector, n_design: i
             what = f"a factor {p.span:g}" if p.log else f"{p.span:g} {p.unit}"
             effect = span / sigma if sigma > 0 else 0.0
             out[int(k)] = (f"not identifiable: changing it by {what} moves the fit by {effect:.2g} sigma "
-                           f"(needs > {1 / IDENTIFIABLE_FRACTION:g}); held at its prior value")
+                           f"(needs > {1 / IDENTIFIABLE_FRACTION:g}, with the residual's structure counted); "
+                           "held at its prior value")
     return out

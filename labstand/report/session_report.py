@@ -218,8 +218,16 @@ def _show_fit(page: Page, archive: SessionArchive, block: str, fit: Any,
               n_elements: int) -> tuple[np.ndarray, Callable[[float], np.ndarray]]:
     result = fit.result
     page.heading(f"{block}: FE model updated to the measurement (labstand.fit)", 3)
-    page.table(Table(headers=("parameter", "initial", "fitted", "1σ", "unit", "at bound"), rows=tuple(
-        (p.name, f"{p.initial:.5g}", f"{p.value:.5g}", f"{p.std:.2g}", p.unit or "1", "yes" if p.at_bound else "no")
+    def interval(p) -> str:
+        lo, hi = getattr(p, "interval_95", (math.nan, math.nan))
+        if not getattr(p, "identifiable", True):
+            return "not identifiable: held at its start"
+        return f"{lo:.5g} … {hi:.5g}" if math.isfinite(lo) else "–"
+
+    page.table(Table(headers=("parameter", "initial", "fitted", "1σ (conditional)", "95 % interval", "unit",
+                              "at bound"), rows=tuple(
+        (p.name, f"{p.initial:.5g}", f"{p.value:.5g}", f"{p.std:.2g}", interval(p), p.unit or "1",
+         "yes" if p.at_bound else "no")
         for p in result.parameters)))
     page.paragraph(f"Weighted FRF residual RMS {result.residual_rms_initial:.3g} → {result.residual_rms:.3g} over "
                    f"{result.n_lines} lines; polarity flipped: {'yes' if result.polarity_flipped else 'no'}; "
