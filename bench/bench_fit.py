@@ -139,7 +139,7 @@ def solver_comparison(H: np.ndarray, coh: np.ndarray, repeat: int) -> None:
           f"largest difference of the solutions {np.max(np.abs(vec.to_values(a.x) / vec.to_values(b.x) - 1)):.1e} "
           f"(relative); ident {ident.n_modes} modes")
     for module in ("scipy.linalg", "scipy.optimize"):
-        t, out = best_of_with_result(lambda: subprocess.run(
+        _, out = best_of_with_result(lambda: subprocess.run(
             [sys.executable, "-X", "importtime", "-c", f"import {module}"], capture_output=True, text=True), repeat)
         total = [ln for ln in out.stderr.splitlines() if ln.rstrip().endswith(f"| {module}")]
         us = int(total[-1].split("|")[1]) if total else 0

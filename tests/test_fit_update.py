@@ -28,12 +28,16 @@ def measured(design: StripDesign, *, pzt_volts_per_reference: float = 50.0, seed
              noise_rel: float = NOISE_REL):
     """'Measured' H1 of the true design (256 elements: finer than the fitting model) with noise."""
     H = StripModel(design, 256).frf(X_M, F_HZ[1:], drive="amplifier", amplifier_gain=pzt_volts_per_reference)
-    rng = np.random.default_rng(seed)
+    return with_noise(H, noise_rel, np.random.default_rng(seed))
+
+
+def with_noise(H: np.ndarray, noise_rel: float, rng: np.random.Generator):
+    """H with relative complex noise, the H1 coherence that goes with it over N_AVERAGES averages, and an
+    empty 0 Hz line in front (as an archived FRF has)."""
     H = H * (1 + noise_rel * (rng.standard_normal(H.shape) + 1j * rng.standard_normal(H.shape)) / np.sqrt(2))
-    # the H1 coherence that goes with that scatter over N_AVERAGES averages
     coh = np.full(H.shape, 1.0 / (1.0 + N_AVERAGES * noise_rel ** 2))
-    nan = np.full((X_M.size, 1), np.nan + 0j)
-    return np.hstack([nan, H]), np.hstack([np.zeros((X_M.size, 1)), coh])
+    nan = np.full((H.shape[0], 1), np.nan + 0j)
+    return np.hstack([nan, H]), np.hstack([np.zeros((H.shape[0], 1)), coh])
 
 
 @pytest.fixture(scope="module")
@@ -196,14 +200,9 @@ X_SHORT = np.linspace(0.012, 0.206, 12)
 
 def measured_points(design: StripDesign, tensions_N, *, seed: int, noise_rel: float = NOISE_REL):
     """H1 of 12 points, each measured at its own true tension (128 elements, as the fit)."""
-    rng = np.random.default_rng(seed)
     rows = [StripModel(design.with_tension(t), 128).frf([x], F_SHORT[1:], amplifier_gain=50.0)[0]
             for x, t in zip(X_SHORT, tensions_N)]
-    H = np.array(rows)
-    H = H * (1 + noise_rel * (rng.standard_normal(H.shape) + 1j * rng.standard_normal(H.shape)) / np.sqrt(2))
-    coh = np.full(H.shape, 1.0 / (1.0 + N_AVERAGES * noise_rel ** 2))
-    nan = np.full((X_SHORT.size, 1), np.nan + 0j)
-    return np.hstack([nan, H]), np.hstack([np.zeros((X_SHORT.size, 1)), coh])
+    return with_noise(np.array(rows), noise_rel, np.random.default_rng(seed))
 
 
 @pytest.fixture(scope="module")

@@ -235,7 +235,7 @@ def read_point_frf(path: Path, root_attrs: dict[str, Any] | None = None) -> tupl
             if fmt != POINT_FORMAT:
                 raise DataFormatError(f"{path}: format {fmt!r}, expected {POINT_FORMAT!r}")
         attrs = _all_attrs(f) if root_attrs is None else dict(root_attrs)
-        selected = _selected_attempt(path, f, attrs)
+        selected = _selected_attempt(f, attrs)
         if selected is not None:
             # the readings around the bursts the FRF was computed from (the root ones span all attempts)
             for name in ("tension_before_N", "tension_after_N", "started_utc"):
@@ -253,7 +253,7 @@ def read_point_frf(path: Path, root_attrs: dict[str, Any] | None = None) -> tupl
         return attrs, frf
 
 
-def _selected_attempt(path: Path, f: h5py.File, attrs: dict[str, Any]) -> h5py.Group | None:
+def _selected_attempt(f: h5py.File, attrs: dict[str, Any]) -> h5py.Group | None:
     name = f"{int(attrs.get('selected_attempt', -1)):03d}"
     attempts = f.get("attempts")
     return attempts[name] if attempts is not None and name in attempts else None
@@ -263,7 +263,7 @@ def read_selected_bursts(path: Path) -> tuple[BurstData | None, dict[str, Any]]:
     """The raw bursts and the quality metrics of the selected attempt of a point file."""
     path = Path(path)
     with _open(path) as f:
-        group = _selected_attempt(path, f, {"selected_attempt": _attr(path, f, "selected_attempt")})
+        group = _selected_attempt(f, {"selected_attempt": _attr(path, f, "selected_attempt")})
         if group is None:
             return None, {}
         bursts = BurstData(fs_Hz=float(_attr(path, group, "fs_Hz")),

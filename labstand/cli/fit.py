@@ -6,7 +6,7 @@ import argparse
 import math
 
 from labstand.cli.common import (ARCHIVE_WHAT, add_band_option, add_command, check_band, checked_path, emit_json,
-                                 finite_float, positive_int)
+                                 finite_float, nonnegative_int, positive_int)
 from labstand.errors import ConfigError
 
 FREQUENCY_TABLE_PAPER = "paper"
@@ -61,7 +61,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="robust loss on each point's RMS residual (default huber)")
     p.add_argument("--loss-scale", type=finite_float, default=3.0, metavar="C",
                    help="a point beyond C x the median point's RMS residual is down-weighted (default 3)")
-    p.add_argument("--bootstrap", type=_nonnegative_int, default=200, metavar="N",
+    p.add_argument("--bootstrap", type=nonnegative_int, default=200, metavar="N",
                    help="bootstrap replicates over points and bursts for the 95 %% intervals (0: none; "
                         "200 cost ~0.3 s)")
     p.add_argument("--no-identifiability", action="store_true",
@@ -81,16 +81,6 @@ def _point_numbers(text: str) -> tuple[int, ...]:
             raise argparse.ArgumentTypeError(f"expected 1-based point numbers like 12,17, got {text!r}")
         out.append(int(item))
     return tuple(out)
-
-
-def _nonnegative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text}")
-    return value
 
 
 def _prior(text: str | None):

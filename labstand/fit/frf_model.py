@@ -178,17 +178,16 @@ class FrfModel:
         return lam, psi
 
     # -- derivatives of the matrices -------------------------------------------------------------
-    def _derivatives(self, design, parts: StripParts, theta: np.ndarray,
-                     basis: np.ndarray) -> list[ModelDerivative]:
+    def _derivatives(self, design, parts: StripParts, theta: np.ndarray) -> list[ModelDerivative]:
         out = []
         for k, p in enumerate(self.vec.params):
             if p.derivative is not None:
                 out.append(p.derivative(design, parts))
                 continue
-            out.append(self._numeric_derivative(theta, k, basis))
+            out.append(self._numeric_derivative(theta, k))
         return out
 
-    def _numeric_derivative(self, theta: np.ndarray, k: int, basis: np.ndarray) -> ModelDerivative:
+    def _numeric_derivative(self, theta: np.ndarray, k: int) -> ModelDerivative:
         """Central difference of the whole assembly (one-sided at a bound) for a mesh-moving parameter."""
         p = self.vec.params[k]
         h = (MESH_STEP_M / p.scale) if not p.log else 1e-7
@@ -227,7 +226,7 @@ class FrfModel:
         per_point = bool(np.any(delta != 0.0))
         want_T = per_point or tension_derivative
         n_free = theta.size
-        derivs = self._derivatives(design, parts, theta, basis) if jacobian else []
+        derivs = self._derivatives(design, parts, theta) if jacobian else []
         if want_T:
             derivs = derivs + [ModelDerivative(stiffness=parts.tension_unit)]
         lam, psi = self._follow_modes(design, model, theta)
@@ -368,8 +367,7 @@ class FrfModel:
         design = self.vec.design(theta)
         parts = assemble_parts(design, self.n_elements)
         model = _band_model(parts)
-        basis = basis_values(parts.mesh, self.x)
-        derivs = self._derivatives(design, parts, theta, basis)
+        derivs = self._derivatives(design, parts, theta)
         lam, psi = self._follow_modes(design, model, theta)
         dlam, dpsi = mode_sensitivities(model, lam, psi, derivs)
         self._modes, self._last_theta = (lam, psi), theta.copy()

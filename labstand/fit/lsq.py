@@ -38,8 +38,8 @@ class LsqResult:
     message: str
 
 
-def _fd_jacobian(fun: Residual, x: np.ndarray, r: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                 step: float) -> np.ndarray:
+def _fd_jacobian(fun: Residual, x: np.ndarray, r: np.ndarray, upper: np.ndarray, step: float) -> np.ndarray:
+    """Forward differences (backward where the step would cross the upper bound)."""
     J = np.empty((r.size, x.size))
     for k in range(x.size):
         h = step * max(1.0, abs(x[k]))
@@ -86,7 +86,7 @@ def least_squares_bounded(x0, lower, upper, *, fun_and_jac: ResidualAndJacobian 
         if J is not None:
             return J
         nfev += v.size
-        return _fd_jacobian(fun, v, r, lo, hi, diff_step)
+        return _fd_jacobian(fun, v, r, hi, diff_step)
 
     r, J = evaluate(x)
     J = jacobian(x, r, J)
