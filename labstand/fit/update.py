@@ -470,6 +470,15 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     if H_all.shape != (x_all.size, f.size):
         raise ConfigError("H must be (n_points, n_f)", key="H", value=H_all.shape,
                           allowed=f"({x_all.size}, {f.size})")
+    if isinstance(bootstrap, bool) or not (isinstance(bootstrap, (int, np.integer)) and bootstrap >= 0):
+        raise ConfigError("bootstrap replicates must be a whole number", key="bootstrap", value=bootstrap,
+                          allowed=">= 0 (0: no bootstrap interval)")
+    if drive not in ("amplifier", "pzt"):
+        raise ConfigError("unknown drive", key="drive", value=drive, allowed="'amplifier' or 'pzt'")
+    for key, given in (("tension_offsets_N", tension_offsets_N), ("point_order", point_order)):
+        if given is not None and np.shape(given) != (x_all.size,):
+            raise ConfigError("one value per FRF row is needed", key=key, value=np.shape(given),
+                              allowed=f"({x_all.size},)")
     keep, numbers_all, excluded = _point_selection(x_all.size, exclude_points, point_numbers)
     x, Hmeas, numbers = x_all[keep], H_all[keep], numbers_all[keep]
     coh = None if coherence is None else np.atleast_2d(np.asarray(coherence, dtype=float))[keep]
@@ -506,8 +515,6 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     fl = f[lines]
     model = FrfModel(vec, x, fl, n_elements=n_elements,
                      input_scale=float(amplifier_gain) if drive == "amplifier" else 1.0, response=response)
-    if drive not in ("amplifier", "pzt"):
-        raise ConfigError("unknown drive", key="drive", value=drive, allowed="'amplifier' or 'pzt'")
     theta = vec.to_vector(vec.initial)
     lam0, _ = model.modes(theta)
     mac0 = mac_matrix(ident.shapes, model.mode_shapes())
@@ -535,7 +542,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
         row[0, it] = vec.params[it].scale / tension_prior.std_N
         return np.array([(t - tension_prior.mean_N) / tension_prior.std_N]), row
 
-    nfev: dict[str, int] = {}
+    nfev: dict[str, int] = {}  # model evaluations per stage
 
     # -- stage 2: modal data ---------------------------------------------------------------
     modal = [i for i, n in enumerate(names) if PARAMETERS[n].modal]
@@ -648,7 +655,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
         pr, pj = priors(th_full)
         return np.concatenate([r.ravel(), pr]), np.vstack([J.reshape(-1, n_total), pj])[:, active]
 
-    def solve(th_full: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, int]:
+    def solve(th_full: np.ndarray, active: np.ndarray) -> np.ndarray:
         def unpack(sub: np.ndarray) -> np.ndarray:
             th = th_full.copy()
             th[active] = sub
@@ -666,14 +673,14 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
             sol = least_squares_bounded(th_full[active], full_lo[active], full_hi[active],
                                         fun_and_jac=lambda sub: stacked(unpack(sub), active), max_nfev=max_nfev)
         log.debug("FRF stage: %s after %d evaluations (%d steps)", sol.message, sol.nfev, sol.iterations)
-        return unpack(sol.x), sol.nfev
+        return unpack(sol.x)
 
     th_full = np.concatenate([theta, layout.start()])
     active = np.ones(n_total, bool)
     notes: dict[str, str] = {}
+    frf_evaluations_before = model.n_evaluations
     r0, _ = cells_at(th_full, want_jac=False)
     rms_initial = float(np.sqrt(np.mean(r0 ** 2)))
-    evaluations = 0
     s_scale = 1.0  # residual scale the identifiability test uses: the noise before the fit, then the fit's
 
     def hold_unidentifiable(fitted: bool) -> bool:
@@ -681,7 +688,6 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
         after it on the model-form covariance too: a parameter whose effect hides in the residual's
         structure (it would only chase the model-form error, to any value) is as unknown as one below
         the noise."""
-        nonlocal evaluations
         J_active = stacked(th_full, active)[1]
         cov = None
         if fitted:
@@ -694,7 +700,6 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
                                                       pj_.T @ pj_)
             cov = np.maximum(np.diag(cov_c), np.diag(cov_mf_))
         held = _not_identifiable(J_active, s_scale, vec, n_design, active, variances=cov)
-        evaluations += 1
         for k, why in held.items():
             active[k], th_full[k] = False, theta0[k]
             notes[names[k]] = why
@@ -704,8 +709,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     if identifiability:
         hold_unidentifiable(fitted=False)
     for _round in range(8):
-        th_full, calls = solve(th_full, active)
-        evaluations += calls
+        th_full = solve(th_full, active)
         r, _ = cells_at(th_full, want_jac=False)
         rms = np.sqrt(np.mean(r ** 2, axis=(1, 2)) / point_w)  # each point's RMS without its weight
         new_w, _, _ = _robust_weights(rms, loss, loss_scale)
@@ -716,7 +720,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
             changed = hold_unidentifiable(fitted=True) or changed
         if not changed:
             break
-    nfev["frf"] = evaluations
+    nfev["frf"] = model.n_evaluations - frf_evaluations_before
 
     # -- uncertainties -----------------------------------------------------------------------
     r_vec, J_full = stacked(th_full, np.ones(n_total, bool))
