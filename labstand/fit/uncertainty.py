@@ -66,8 +66,18 @@ class CellResidual:
         return np.matmul(self.r[:, :, None, :], self.J)[:, :, 0, :]
 
 
-def _pinv(A: np.ndarray) -> np.ndarray:
-    return np.linalg.pinv(A, rcond=1e-12, hermitian=True)
+def covariance_inverse(A: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric information matrix for use as a covariance.
+
+    A pseudo-inverse would give a direction the data do not inform a variance of *zero* (that is how a
+    parameter pushed to where it has no effect comes out "1 +- 0.0003"); here such directions keep the
+    huge variance of their tiny eigenvalue, floored at 1e-14 of the largest.
+    """
+    if not A.size:
+        return A
+    w, V = np.linalg.eigh(0.5 * (A + A.T))
+    floor = 1e-14 * max(float(w.max()), 1e-300)
+    return (V / np.maximum(w, floor)) @ V.T
 
 
 def _psd_root(A: np.ndarray) -> np.ndarray:
@@ -137,7 +147,7 @@ def covariances(cells: CellResidual, s2: float, prior_normal: np.ndarray | None 
     A = cells.normal_matrix()
     if prior_normal is not None:
         A = A + prior_normal
-    A_inv = _pinv(A)
+    A_inv = covariance_inverse(A)
     g = cells.scores()
     n_points = g.shape[0]
     h = g.sum(axis=0)                                   # (n_lines, n_par): summed over points

@@ -688,8 +688,9 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
         after it on the model-form covariance too: a parameter whose effect hides in the residual's
         structure (it would only chase the model-form error, to any value) is as unknown as one below
         the noise."""
-        J_active = stacked(th_full, active)[1]
+        r_active, J_active = stacked(th_full, active)
         cov = None
+        excess = 0.0
         if fitted:
             r_c, J_c = cells_at(th_full)
             pr_, pj_ = priors(th_full)
@@ -699,7 +700,8 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
             _, cov_c, cov_mf_, _, _ = unc.covariances(unc.CellResidual(r=r_c, J=J_c[..., active]), s2_,
                                                       pj_.T @ pj_)
             cov = np.maximum(np.diag(cov_c), np.diag(cov_mf_))
-        held = _not_identifiable(J_active, s_scale, vec, n_design, active, variances=cov)
+            excess = max(float(r_active @ r_active) - (r_active.size - int(active.sum())), 0.0)
+        held = _not_identifiable(J_active, s_scale, vec, n_design, active, variances=cov, excess_chi2=excess)
         for k, why in held.items():
             active[k], th_full[k] = False, theta0[k]
             notes[names[k]] = why
@@ -772,7 +774,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     sub = cov[np.ix_(named, named)]
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = sub / np.outer(std_c[named], std_c[named])
-        fisher = _pinv_safe(sub)
+        fisher = unc.covariance_inverse(sub)
         d = np.sqrt(np.diag(fisher))
         cond = float(np.linalg.cond(fisher / np.outer(d, d))) if len(named) else math.nan
 
@@ -900,32 +902,37 @@ class _TensionLayout:
         return (fitted - self.base) / self.std, jac
 
 
-def _pinv_safe(A: np.ndarray) -> np.ndarray:
-    return np.linalg.pinv(A, rcond=1e-12, hermitian=True) if A.size else A
-
-
-def _not_identifiable(J: np.ndarray, s: float, vec: ParameterVector, n_design: int,
-                      active: np.ndarray, variances: np.ndarray | None = None) -> dict[int, str]:
+def _not_identifiable(J: np.ndarray, s: float, vec: ParameterVector, n_design: int, active: np.ndarray,
+                      variances: np.ndarray | None = None, excess_chi2: float = 0.0) -> dict[int, str]:
     """Design parameters (indices into the full vector) the data cannot pin down, with the reason.
 
-    ``J`` holds the active columns; ``s`` the residual scale. Each parameter's one-sigma range from
-    the data alone (the Schur complement, so correlations count), or from ``variances`` (of the active
-    search variables) when given, is compared with its span.
+    ``J`` holds the active columns (weighted: residuals in noise units), ``s`` the residual scale.
+    Moving parameter p by its span with the others re-fitted (the Schur complement, so correlations
+    count) changes the fit by ``effect^2 = span^2 / var_p`` (chi^2, noise units). It is identifiable when
+    that is at least (2 s)^2, i.e. its one-sigma range at most half its span (``variances``, e.g. the
+    model-form ones, are held to the same), and at least ``excess_chi2``, the misfit the model leaves
+    unexplained: a parameter whose whole plausible effect is smaller than the model-form error would be
+    set by that error, to any value.
     """
     idx = np.flatnonzero(active)
-    F = J.T @ J / (s * s)
-    cov = _pinv_safe(F) if variances is None else np.diag(variances)
+    info_cov = unc.covariance_inverse(J.T @ J)
     out: dict[int, str] = {}
     for j, k in enumerate(idx):
         if k >= n_design:
             continue
         p = vec.params[k]
         span = p.span_in_search_units()
-        sigma = math.sqrt(max(cov[j, j], 0.0))
+        effect2 = span * span / max(info_cov[j, j], 1e-300)
+        sigma = s * math.sqrt(max(info_cov[j, j], 0.0))
+        if variances is not None:
+            sigma = max(sigma, math.sqrt(max(variances[j], 0.0)))
+        what = f"a factor {p.span:g}" if p.log else f"{p.span:g} {p.unit}"
         if not sigma <= IDENTIFIABLE_FRACTION * span:
-            what = f"a factor {p.span:g}" if p.log else f"{p.span:g} {p.unit}"
-            effect = span / sigma if sigma > 0 else 0.0
-            out[int(k)] = (f"not identifiable: changing it by {what} moves the fit by {effect:.2g} sigma "
+            out[int(k)] = (f"not identifiable: changing it by {what} moves the fit by {span / sigma:.2g} sigma "
                            f"(needs > {1 / IDENTIFIABLE_FRACTION:g}, with the residual's structure counted); "
                            "held at its prior value")
+        elif effect2 < excess_chi2:
+            out[int(k)] = (f"not identifiable: changing it by {what} changes the fit's chi^2 by at most "
+                           f"{effect2:.3g}, less than the {excess_chi2:.3g} the model leaves unexplained, so its "
+                           "value would follow the model-form error; held at its prior value")
     return out
