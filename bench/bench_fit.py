@@ -146,6 +146,26 @@ def solver_comparison(H: np.ndarray, coh: np.ndarray, repeat: int) -> None:
         print(f"  import {module}: {us / 1e3:.0f} ms (cumulative, python -X importtime)")
 
 
+def evaluation_costs(repeat: int) -> None:
+    """One model evaluation at 4 parameters, 20 points x 427 lines: values, values + Jacobian, and the
+    direct solve of the whole model at every line (what one evaluation cost before the fast model)."""
+    lines = np.flatnonzero((F_HZ >= 5) & (F_HZ <= 325))[::3]
+    vec = ParameterVector(TRUE, ("tension_N", "patch_position_m", "kv_scale", "actuator_scale"))
+    model = FrfModel(vec, X_M, F_HZ[lines], n_elements=DEFAULT_ELEMENTS, input_scale=50.0)
+    theta = vec.to_vector(vec.initial)
+    model.evaluate(theta)
+    step = iter(range(10 ** 6))
+    t_val, _ = best_of_with_result(lambda: model.evaluate(theta + 1e-9 * next(step), jacobian=False), 5 * repeat)
+    t_jac, _ = best_of_with_result(lambda: model.evaluate(theta + 1e-9 * next(step)), 5 * repeat)
+    t_old, _ = best_of_with_result(lambda: StripModel(TRUE, DEFAULT_ELEMENTS).frf(X_M, F_HZ[lines],
+                                                                                  amplifier_gain=50.0), repeat)
+    print(f"one model evaluation, 20 points x {lines.size} lines, {DEFAULT_ELEMENTS} elements: values "
+          f"{1e3 * t_val:.1f} ms; values + analytic Jacobian (4 parameters) {1e3 * t_jac:.1f} ms; the same by "
+          f"forward differences {1e3 * 5 * t_val:.1f} ms (5 evaluations; ratio {5 * t_val / t_jac:.1f}); "
+          f"StripModel.frf direct solve at every line {1e3 * t_old:.0f} ms (values only; by finite differences "
+          f"{5 * t_old / t_jac:.0f} x the analytic Jacobian)")
+
+
 def process_time(argv: list[str], repeat: int) -> tuple[float, dict]:
     t, proc = best_of_with_result(lambda: subprocess.run(argv, capture_output=True, text=True, cwd=ROOT), repeat)
     if proc.returncode != 0:
@@ -197,6 +217,7 @@ def main() -> None:
         print(f"  labstand fit ARCHIVE --json (a process, defaults): {t_cli:.2f} s wall; elapsed_s in its JSON "
               f"{doc.get('elapsed_s', float('nan')):.2f} s; ratio to the 4-parameter analytic fit {t_cli / t_a:.2f}")
         solver_comparison(H, coh, args.repeat)
+        evaluation_costs(args.repeat)
 
     if not args.no_dry_run:
         with tempfile.TemporaryDirectory() as tmp:
