@@ -21,7 +21,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, NamedTuple, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -34,6 +34,12 @@ from labstand.archive.pointfile import point_filename, read_point_file, read_poi
 from labstand.archive.provenance import host_info, software_versions, to_jsonable
 from labstand.archive.records import ArchivePlan, BurstData, FrfData, PointRecord, utc_now
 from labstand.errors import DataFormatError
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas as pd
+    import xarray as xr
+
+    from labstand.io.frfset import FrfSet
 
 log = logging.getLogger(__name__)
 
@@ -196,8 +202,8 @@ class SessionArchive:
         self._journal: Journal | None = None
         self._lock: _WriteLock | None = None
         self._closed = False
-        # root attributes of the point files read so far: a finished point file never changes
-        self._summaries: dict[Path, dict[str, Any]] = {}
+        # root attributes of the point files read so far, with the file's (size, mtime) they are valid for
+        self._summaries: dict[Path, tuple[tuple[int, int], dict[str, Any]]] = {}
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -502,13 +508,27 @@ class SessionArchive:
         self._check_block(block)
         return [read_point_file(path) for path in self._point_paths(block).values()]
 
+    def _cached_summary(self, path: Path) -> dict[str, Any] | None:
+        """The root attributes read before, if the file has not changed since."""
+        cached = self._summaries.get(path)
+        if cached is None:
+            return None
+        st = path.stat()
+        return cached[1] if cached[0] == (st.st_size, st.st_mtime_ns) else None
+
     def _summary(self, path: Path) -> dict[str, Any]:
-        if path not in self._summaries:
-            self._summaries[path] = read_point_summary(path)
-        return dict(self._summaries[path])
+        attrs = self._cached_summary(path)
+        if attrs is None:
+            st = path.stat()
+            attrs = read_point_summary(path)
+            self._summaries[path] = ((st.st_size, st.st_mtime_ns), attrs)
+        return dict(attrs)
 
     def point_summaries(self, block: str) -> list[dict[str, Any]]:
-        """Root attributes of each finished point of ``block`` (no data read), sorted by point index."""
+        """Root attributes of each finished point of ``block`` (no data read), sorted by point index.
+
+        Kept per file while its size and modification time stay the same (a report asks several times,
+        and opening an HDF5 file costs far more than a stat)."""
         self._check_block(block)
         return [self._summary(path) for path in self._point_paths(block).values()]
 
@@ -521,7 +541,7 @@ class SessionArchive:
         self._check_block(block)
         pairs = []
         for path in self._point_paths(block).values():
-            attrs, frf = read_point_frf(path, root_attrs=self._summaries.get(path))
+            attrs, frf = read_point_frf(path, root_attrs=self._cached_summary(path))
             if frf is not None and (include_failed or attrs["status"] != "failed"):
                 attrs["file"] = str(path)
                 pairs.append((attrs, frf))
@@ -557,6 +577,29 @@ class SessionArchive:
             raise ArchiveError(f"{self.directory}: block {block} has no point with an FRF"
                                f"{'' if include_failed else ' (failed points excluded)'}")
         return stack_frfs(pairs, estimator=estimator)
+
+    def frf_set(self, block: str, *, estimator: str = "H1", include_failed: bool = False) -> "FrfSet":
+        """One block's FRFs as the :class:`labstand.io.FrfSet` every analysis takes (see
+        :func:`labstand.archive.frames.archive_frf_set`)."""
+        from labstand.archive.frames import archive_frf_set
+
+        self._check_block(block)
+        return archive_frf_set(self, block, estimator=estimator, include_failed=include_failed)
+
+    def to_xarray(self) -> "xr.Dataset":
+        """Every block's H1, H2 and coherence as one ``xarray.Dataset`` over (block, point, frequency), with
+        coordinates ``f_Hz``, ``x_m`` (both indexed: ``ds.sel(x_m=0.084, f_Hz=72.5, method="nearest")``) and
+        ``tension_N``; see :func:`labstand.archive.frames.archive_to_xarray`."""
+        from labstand.archive.frames import archive_to_xarray
+
+        return archive_to_xarray(self)
+
+    def to_dataframe(self) -> "pd.DataFrame":
+        """One row per finished point: block, point (1-based), x, status, reason, retries, tensions and the
+        quality gate's own coherence metric; see :func:`labstand.archive.frames.archive_to_dataframe`."""
+        from labstand.archive.frames import archive_to_dataframe
+
+        return archive_to_dataframe(self)
 
     def events(self) -> list[dict[str, Any]]:
         """Every journal event, oldest first (a truncated last line is ignored)."""

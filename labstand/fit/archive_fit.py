@@ -29,22 +29,22 @@ offset (its calibration error).
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import os
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
-from labstand.archive import FRF_REFERENCES, SessionArchive
-from labstand.archive.session import stack_frfs
+from labstand.archive import FRF_REFERENCES, ArchiveError, SessionArchive
+from labstand.archive.frames import MIN_READING_STD_N
 from labstand.errors import ConfigError, DataFormatError
 from labstand.fit.update import (DEFAULT_BAND_HZ, DEFAULT_FREE, BurstSpectra, TensionPrior, UpdateResult,
                                  fit_frfs)
+from labstand.io.frfset import FrfSet
 from labstand.model.design import StripDesign
 
 log = logging.getLogger(__name__)
@@ -54,8 +54,6 @@ DEFAULT_AMPLIFIER_GAIN = 50.0
 #: Floor on the load-cell prior's sigma [N]: the readings' scatter understates calibration error.
 MIN_PRIOR_STD_N = 0.05
 TENSION_MODELS: tuple[str, ...] = ("loadcell", "readings", "drift", "block")
-#: Floor on the noise of a point's mean reading [N] (a meter's display resolution).
-MIN_READING_STD_N = 1e-3
 DEFAULT_TENSION_MODEL = "loadcell"
 #: Burst resampling is used only when the FRF recomputed from the raw bursts matches the archived one
 #: this well (relative, median over lines): else the archived FRF came from other processing.
@@ -146,65 +144,22 @@ def input_scale_for(reference: str, rig_config: Mapping[str, Any]) -> float:
     raise DataFormatError(f"unknown FRF reference {reference!r}; expected one of {', '.join(FRF_REFERENCES)}")
 
 
-def _n_averages(details: Mapping[str, Any]) -> int | None:
-    """Averages per FRF from the plan details (top level or its ``acquisition`` table)."""
-    acquisition = details.get("acquisition")
-    for where in (details, acquisition if isinstance(acquisition, Mapping) else {}):
-        for key in ("n_averages", "averages", "n_bursts", "bursts"):
-            value = where.get(key)
-            if isinstance(value, (int, float)) and not isinstance(value, bool) and value >= 1:
-                return int(value)
-    return None
-
-
 def _window(details: Mapping[str, Any]) -> str:
     acquisition = details.get("acquisition")
     window = acquisition.get("window") if isinstance(acquisition, Mapping) else None
     return str(window or details.get("window") or "rectangular")
 
 
-def _point_tension(attrs: Mapping[str, Any]) -> float:
-    """Mean of the load-cell readings around the bursts of the point's FRF [N] (NaN if none)."""
-    values = [attrs.get(f"selected_{k}", attrs.get(k)) for k in ("tension_before_N", "tension_after_N")]
-    values = [float(v) for v in values if v is not None and np.isfinite(v)]
-    return float(np.mean(values)) if values else math.nan
-
-
-def reading_noise_N(attrs_list: Sequence[Mapping[str, Any]]) -> float:
-    """Noise of a point's mean of two readings [N], from the scatter of after - before (robust: MAD)."""
-    diffs = []
-    for attrs in attrs_list:
-        before = attrs.get("selected_tension_before_N", attrs.get("tension_before_N"))
-        after = attrs.get("selected_tension_after_N", attrs.get("tension_after_N"))
-        if before is not None and after is not None and np.isfinite(before) and np.isfinite(after):
-            diffs.append(float(after) - float(before))
-    if len(diffs) < 3:
-        return MIN_READING_STD_N
-    d = np.asarray(diffs)
-    # one reading has sigma = 1.4826 MAD(d) / sqrt(2); the mean of two, half of 1.4826 MAD(d)
-    return max(0.5 * 1.4826 * float(np.median(np.abs(d - np.median(d)))), MIN_READING_STD_N)
-
-
-def _scan_flag(attrs: Mapping[str, Any]) -> str | None:
-    """The scan's tension-consistency flag of a point, if it carries one."""
-    try:
-        quality = json.loads(attrs.get("quality_json") or "{}")
-    except (TypeError, ValueError):
-        return None
-    if quality.get("tension_consistent") is False:
-        return str(attrs.get("reason") or "tension departs from the block's running median")
-    return None
-
-
-def _burst_spectra(archive: SessionArchive, block: str, pairs, reference: str, estimator: str,
-                   window: str, kept: np.ndarray) -> BurstSpectra | None:
-    """Per-burst spectra of the kept points, if the archived FRFs can be recomputed from the raw bursts."""
+def _burst_spectra(archive: SessionArchive, block: str, frf_set: FrfSet, estimator: str, window: str,
+                   kept: np.ndarray) -> BurstSpectra | None:
+    """Per-burst spectra of the kept points, if their archived FRFs are the plain H1/H2 of the raw bursts."""
     from labstand.signals.frf import record_spectra  # only the bootstrap over bursts needs the FFTs
 
-    indices = [int(a["point_index"]) for (a, _), k in zip(pairs, kept) if k]
+    reference = str(frf_set.metadata.get("reference"))
+    indices = [int(i) for i, k in zip(frf_set.metadata["point_indices"], kept) if k]
+    archived_rows = frf_set.H[kept, 0]
     rows = []
-    for (bursts, quality), (attrs, frf) in zip(archive.selected_bursts(block, indices),
-                                                [p for p, k in zip(pairs, kept) if k]):
+    for (bursts, quality), index, archived in zip(archive.selected_bursts(block, indices), indices, archived_rows):
         if bursts is None or bursts.n_bursts < 2:
             return None
         if reference == "amplifier_input_V":
@@ -214,17 +169,15 @@ def _burst_spectra(archive: SessionArchive, block: str, pairs, reference: str, e
         else:
             drive = bursts.drive_command_V
         spec = record_spectra(drive, bursts.velocity_m_s, bursts.fs_Hz, window=window)
-        if spec.f_Hz.shape != frf.f_Hz.shape or not np.allclose(spec.f_Hz, frf.f_Hz):
+        if spec.f_Hz.shape != frf_set.f_Hz.shape or not np.allclose(spec.f_Hz, frf_set.f_Hz):
             return None
         S_fx, S_xx = spec.S_fx[:, 0], spec.S_xx[:, 0]
         with np.errstate(divide="ignore", invalid="ignore"):
             again = (S_fx.sum(0) / spec.S_ff.sum(0)) if estimator == "H1" else (S_xx.sum(0) / S_fx.sum(0).conj())
-            archived = getattr(frf, estimator)
             mismatch = np.nanmedian(np.abs(again / archived - 1.0))
         if not mismatch <= BURST_CONSISTENCY:
-            log.info("%s: the FRF of point %s is not the plain %s of its bursts (median mismatch %.2g); "
-                     "the bootstrap resamples points only", archive.directory, attrs.get("point_index"),
-                     estimator, mismatch)
+            log.info("%s: the FRF of point %d is not the plain %s of its bursts (median mismatch %.2g); "
+                     "the bootstrap resamples points only", archive.directory, index + 1, estimator, mismatch)
             return None
         rows.append((S_fx, spec.S_ff if estimator == "H1" else S_xx, bursts.n_bursts))
     n_max = max(r[2] for r in rows)
@@ -254,7 +207,7 @@ def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
         their standard deviation floored at 0.05 N) or None
     design : nominal design (default StripDesign() at the block's nominal tension)
     n_averages : averages per FRF (default from the plan details, else unweighted scale)
-    tension_model : 'loadcell', 'loadcell+drift', 'drift' or 'block' (see the module docstring)
+    tension_model : 'loadcell', 'readings', 'drift' or 'block' (see the module docstring)
     exclude_points : 1-based point numbers (point index + 1, as ``labstand run`` prints them) to
         leave out
     resample_bursts : let the bootstrap resample each point's raw bursts (when they reproduce the
@@ -266,9 +219,6 @@ def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
     ArchiveFit
     """
     t0 = time.perf_counter()
-    if tension_model not in TENSION_MODELS:
-        raise ConfigError("unknown tension model", key="tension_model", value=tension_model,
-                          allowed=", ".join(TENSION_MODELS))
     archive = SessionArchive.open(directory)
     blocks = archive.blocks()
     if block is None:
@@ -278,57 +228,124 @@ def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
         block = with_points[0]
     elif block not in blocks:
         raise ConfigError("no such block in the archive", key="block", value=block, allowed=", ".join(blocks))
-    tension = archive.plan.tension_of(block)
-    pairs = archive.point_frfs(block)
-    if not pairs:
-        raise DataFormatError(f"{directory}: block {block} has no point with a usable FRF")
-    references = {frf.reference for _, frf in pairs}
-    if len(references) != 1:
-        raise DataFormatError(f"{directory}: block {block} mixes FRF references {sorted(references)}; "
-                              "reprocess the points against one drive record")
-    reference = references.pop()
-    scale = input_scale_for(reference, archive.metadata.rig_config)
-    mat = stack_frfs(pairs, estimator=estimator)
-    readings = tuple(float(v) for a, _ in pairs for v in (a.get("tension_before_N"), a.get("tension_after_N"))
-                     if v is not None and np.isfinite(v))
-    numbers = np.array([int(a["point_index"]) + 1 for a, _ in pairs])
-    point_T = np.array([_point_tension(a) for a, _ in pairs])
+    try:
+        frf_set = archive.frf_set(block, estimator=estimator)
+    except ArchiveError as exc:
+        raise DataFormatError(f"{directory}: block {block} has no point with a usable FRF ({exc})") from None
+    spectra = None
+    if resample_bursts and kwargs.get("bootstrap", 1):
+        numbers = _point_numbers(frf_set)
+        kept = ~np.isin(numbers, [int(v) for v in exclude_points if not isinstance(v, bool) and float(v).is_integer()])
+        if kept.sum() >= 3:
+            spectra = _burst_spectra(archive, block, frf_set, estimator, _window(archive.plan.details), kept)
+    fit = fit_frf_set(frf_set, free=free, band_Hz=band_Hz, tension_prior=tension_prior, design=design,
+                      n_averages=n_averages, tension_model=tension_model, exclude_points=exclude_points,
+                      burst_spectra=spectra, **kwargs)
+    return replace(fit, directory=str(directory), elapsed_s=time.perf_counter() - t0)
+
+
+def _point_numbers(frf_set: FrfSet) -> np.ndarray:
+    """1-based point numbers of the rows: the archive's point index + 1, else the row number."""
+    indices = frf_set.metadata.get("point_indices")
+    if indices is not None and len(indices) == frf_set.H.shape[0]:
+        return np.array([int(i) + 1 for i in indices])
+    return np.arange(1, frf_set.H.shape[0] + 1)
+
+
+def fit_frf_set(frf_set: FrfSet, *, free: Sequence[str] | str = DEFAULT_FREE,
+                band_Hz: tuple[float, float] = DEFAULT_BAND_HZ, tension_prior: TensionPrior | str | None = None,
+                design: StripDesign | None = None, n_averages: int | None = None, tension_N: float | None = None,
+                input_scale: float | None = None, tension_model: str = DEFAULT_TENSION_MODEL,
+                exclude_points: Sequence[int] = (), **kwargs: Any) -> ArchiveFit:
+    """Fit the FE model to FRFs of this strip from any source (archive block, UFF, CSV, npz, time data).
+
+    The FRFs must be velocity (or displacement / acceleration, converted) per drive volt at known positions
+    (``frf_set.x_m``, from the file's geometry or :meth:`FrfSet.with_positions`). What a volt is comes
+    from ``metadata['reference']`` (an archive, or a labstand UFF export's ID line), else amplifier-input
+    volts; PZT volts per FRF volt from ``metadata['rig_config']`` or ``input_scale``. Each point's own
+    tension needs ``metadata['point_tensions_N']`` (an archive has it); without, the tension model falls
+    back to one tension for the block.
+
+    Parameters
+    ----------
+    tension_N : nominal tension of the start design [N]; default ``metadata['tension_nominal_N']``
+    input_scale : PZT volts per FRF volt [V/V]; default from the reference and rig configuration
+    tension_model, exclude_points : as :func:`fit_archive` (point numbers as ``metadata['point_indices']``
+        + 1, else 1-based rows)
+    Others as :func:`fit_archive`.
+
+    Raises
+    ------
+    DataFormatError, ConfigError
+        If the FRFs are not per volt, have no positions, or say nothing of their response quantity.
+    """
+    t0 = time.perf_counter()
+    if tension_model not in TENSION_MODELS:
+        raise ConfigError("unknown tension model", key="tension_model", value=tension_model,
+                          allowed=", ".join(TENSION_MODELS))
+    where = frf_set.where
+    if frf_set.x_m is None or not np.all(np.isfinite(frf_set.x_m)):
+        raise ConfigError(f"{where}: the FRFs have no position for every response; give them from the file's "
+                          "geometry (UFF 15/2411), '# x_mm:' in a CSV, or --x-mm", key="--x-mm")
+    if frf_set.reference_unit not in ("V", ""):
+        raise DataFormatError(f"{where}: FRFs per {frf_set.reference_unit}; the strip model is driven in volts at the "
+                              "PZT, so the fit needs FRFs per volt")
+    if frf_set.quantity == "unknown":
+        log.warning("%s: the FRFs do not say what their response is; taken as velocity (mobility)", where)
+        frf_set = replace(frf_set, quantity="mobility")
+    mobility = frf_set.as_quantity("mobility")
+    meta = frf_set.metadata
+    reference = str(meta.get("reference") or "amplifier_input_V")
+    if reference not in FRF_REFERENCES:
+        log.warning("%s: unknown FRF reference %r; taken as amplifier-input volts", where, reference)
+        reference = "amplifier_input_V"
+    scale = float(input_scale) if input_scale is not None else \
+        input_scale_for(reference, meta.get("rig_config") or {})
+    tension = float(tension_N if tension_N is not None else meta.get("tension_nominal_N") or StripDesign().tension_N)
+    if tension_N is None and meta.get("tension_nominal_N") is None:
+        log.warning("%s: no nominal tension known; the fit starts from %g N", where, tension)
+    readings = tuple(float(v) for v in meta.get("tension_readings_N", ()))
     if isinstance(tension_prior, str):
         if tension_prior != "loadcell":
             raise ConfigError("unknown tension prior", key="tension_prior", value=tension_prior,
                               allowed="'loadcell', MEAN,STD or none")
         if not readings:
-            raise DataFormatError(f"{directory}: block {block} has no load-cell readings for a tension prior")
-        tension_prior = TensionPrior(float(np.mean(readings)),
-                                     max(float(np.std(readings)), MIN_PRIOR_STD_N))
+            raise DataFormatError(f"{where}: no load-cell readings for a tension prior")
+        tension_prior = TensionPrior(float(np.mean(readings)), max(float(np.std(readings)), MIN_PRIOR_STD_N))
+    numbers = _point_numbers(frf_set)
+    point_T = np.asarray(meta.get("point_tensions_N", [math.nan] * numbers.size), dtype=float)
     offsets, offset_std = None, None
     if tension_model in ("loadcell", "readings"):
-        if not np.all(np.isfinite(point_T)):
-            missing = numbers[~np.isfinite(point_T)].tolist()
-            raise DataFormatError(f"{directory}: block {block} points {missing} have no load-cell reading; "
-                                  "fit with tension_model='block' or 'drift'")
-        offsets = point_T - np.mean(point_T)
-        if tension_model == "loadcell":
-            offset_std = reading_noise_N([a for a, _ in pairs])
-    order = np.argsort(np.argsort([str(a.get("started_utc", "")) + f"{int(a['point_index']):06d}" for a, _ in pairs]))
-    flagged = tuple((int(n), why) for (a, _), n in zip(pairs, numbers) if (why := _scan_flag(a)) is not None)
+        if point_T.shape != numbers.shape or not np.all(np.isfinite(point_T)):
+            if tension_model == "readings" or meta.get("format") == "archive":
+                missing = numbers[~np.isfinite(point_T)].tolist() if point_T.shape == numbers.shape else "all"
+                raise DataFormatError(f"{where}: points {missing} have no load-cell reading; fit with "
+                                      "tension_model='block' or 'drift'")
+            log.info("%s: no load-cell reading per point: one tension for the block", where)
+            tension_model = "block"
+        else:
+            offsets = point_T - np.mean(point_T)
+            if tension_model == "loadcell":
+                offset_std = max(float(meta.get("reading_noise_N") or MIN_READING_STD_N), MIN_READING_STD_N)
+    order = np.asarray(meta.get("point_order", np.arange(numbers.size)), dtype=float)
+    flags = meta.get("scan_flags") or [None] * numbers.size
+    flagged = tuple((int(n), str(why)) for n, why in zip(numbers, flags) if why)
     if flagged:
         log.warning("the scan flagged points %s: %s", [n for n, _ in flagged], "; ".join(w for _, w in flagged))
     nominal = design or StripDesign().with_tension(tension)
-    n_avg = n_averages or _n_averages(archive.plan.details)
-    kept = ~np.isin(numbers, [int(v) for v in exclude_points if not isinstance(v, bool) and float(v).is_integer()])
-    spectra = None
-    if resample_bursts and kwargs.get("bootstrap", 1) and kept.sum() >= 3:
-        spectra = _burst_spectra(archive, block, pairs, reference, estimator, _window(archive.plan.details), kept)
-    log.info("fitting %s block %s: %d points, reference %s (x%g), n_averages %s, tension model %s", directory,
-             block, mat.x_m.size, reference, scale, n_avg, tension_model)
-    result = fit_frfs(mat.f_Hz, mat.x_m, mat.H, coherence=mat.coherence, design=nominal, free=free,
+    n_avg = n_averages or meta.get("n_averages")
+    H, coherence = mobility.matrix(0)
+    log.info("fitting %s: %d points, reference %s (x%g), n_averages %s, tension model %s", where, H.shape[0],
+             reference, scale, n_avg, tension_model)
+    result = fit_frfs(mobility.f_Hz, mobility.x_m, H, coherence=coherence, design=nominal, free=free,
                       band_Hz=band_Hz, drive="amplifier", amplifier_gain=scale, n_averages=n_avg,
                       tension_prior=tension_prior, tension_offsets_N=offsets, tension_offset_std_N=offset_std,
-                      fit_drift=tension_model == "drift", point_order=order,
-                      exclude_points=exclude_points, point_numbers=numbers, burst_spectra=spectra, **kwargs)
-    return ArchiveFit(directory=str(directory), block=block, tension_nominal_N=float(tension),
-                      reference=reference, input_scale=scale, tension_readings_N=readings, n_averages=n_avg,
-                      result=result, tension_model=tension_model,
-                      point_tensions_N=tuple(float(t) for t, k in zip(point_T, kept) if k),
+                      fit_drift=tension_model == "drift", point_order=order, exclude_points=exclude_points,
+                      point_numbers=numbers, **kwargs)
+    kept = ~np.isin(numbers, result.excluded_points)
+    source = ", ".join(str(p) for p in frf_set.source)
+    return ArchiveFit(directory=source, block=frf_set.name, tension_nominal_N=tension, reference=reference,
+                      input_scale=scale, tension_readings_N=readings, n_averages=n_avg, result=result,
+                      tension_model=tension_model,
+                      point_tensions_N=tuple(float(t) for t, k in zip(point_T, kept) if k and math.isfinite(t)),
                       flagged_points=flagged, elapsed_s=time.perf_counter() - t0)

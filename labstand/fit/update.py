@@ -81,6 +81,10 @@ DEFAULT_LOSS = "huber"
 DEFAULT_LOSS_SCALE = 3.0
 #: A parameter is identifiable when its one-sigma range is below this fraction of its span.
 IDENTIFIABLE_FRACTION = 0.5
+#: ... and when its whole plausible effect (chi^2 of one span) is at least this fraction of the misfit
+#: the model leaves unexplained: a parameter that can explain only a sliver of the model-form error
+#: is pulled by it to any value (the bare strip's Kelvin-Voigt term: about 1 %; the patch's: > 3000 %).
+IDENTIFIABLE_EXCESS_FRACTION = 0.05
 #: Width of stage 2's weak priors, in spans.
 WEAK_PRIOR_SPANS = 3.0
 #: The fitted tension drift: name, search step [N per point] and bounds.
@@ -910,9 +914,9 @@ def _not_identifiable(J: np.ndarray, s: float, vec: ParameterVector, n_design: i
     Moving parameter p by its span with the others re-fitted (the Schur complement, so correlations
     count) changes the fit by ``effect^2 = span^2 / var_p`` (chi^2, noise units). It is identifiable when
     that is at least (2 s)^2, i.e. its one-sigma range at most half its span (``variances``, e.g. the
-    model-form ones, are held to the same), and at least ``excess_chi2``, the misfit the model leaves
-    unexplained: a parameter whose whole plausible effect is smaller than the model-form error would be
-    set by that error, to any value.
+    model-form ones, are held to the same), and at least :data:`IDENTIFIABLE_EXCESS_FRACTION` of
+    ``excess_chi2``, the misfit the model leaves unexplained: a parameter whose whole plausible effect
+    is a sliver of the model-form error would be set by that error, to any value.
     """
     idx = np.flatnonzero(active)
     info_cov = unc.covariance_inverse(J.T @ J)
@@ -931,8 +935,9 @@ def _not_identifiable(J: np.ndarray, s: float, vec: ParameterVector, n_design: i
             out[int(k)] = (f"not identifiable: changing it by {what} moves the fit by {span / sigma:.2g} sigma "
                            f"(needs > {1 / IDENTIFIABLE_FRACTION:g}, with the residual's structure counted); "
                            "held at its prior value")
-        elif effect2 < excess_chi2:
+        elif effect2 < IDENTIFIABLE_EXCESS_FRACTION * excess_chi2:
             out[int(k)] = (f"not identifiable: changing it by {what} changes the fit's chi^2 by at most "
-                           f"{effect2:.3g}, less than the {excess_chi2:.3g} the model leaves unexplained, so its "
-                           "value would follow the model-form error; held at its prior value")
+                           f"{effect2:.3g}, under {100 * IDENTIFIABLE_EXCESS_FRACTION:g} % of the {excess_chi2:.3g} "
+                           "the model leaves unexplained, so its value would follow the model-form error; held "
+                           "at its prior value")
     return out
