@@ -122,7 +122,8 @@ def test_archive_export_identify_and_fit_round_trip(tmp_path, capsys):
     b = identify_source(uff, band_Hz=a.band_Hz).sets[0]
     assert a.band_Hz == (5.0, 320.0) and a.frequencies_Hz.size == 3
     np.testing.assert_allclose(b.frequencies_Hz, a.frequencies_Hz, rtol=1e-9)
-    options = dict(free="tension,actuator", n_elements=32, max_lines=120)
+    # the UFF file carries no load-cell reading per point, so both fit one tension for the block
+    options = dict(free="tension,actuator", n_elements=32, max_lines=120, tension_model="block")
     direct = fit_archive(archive, **options).result
     via_uff = fit_frf_set(read_uff_frfs(uff)[0], **options).result
     for p, q in zip(direct.parameters, via_uff.parameters):
