@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-import scipy.fft
 
 from labstand.errors import ConfigError, LabstandError
 from labstand.signals.windows import WindowSpec, amplitude_correction, energy_correction
@@ -194,13 +193,17 @@ def _segments(a: np.ndarray, nperseg: int, step: int) -> np.ndarray:
 
 
 def _spectra(a: np.ndarray, w: np.ndarray, nperseg: int, step: int, n_fft: int,
-             detrend: str) -> np.ndarray:
+             detrend: str, *, light: bool = False) -> np.ndarray:
     seg = _segments(a, nperseg, step)
     if detrend == "constant":
         seg = seg - seg.mean(axis=-1, keepdims=True)
         seg *= w
     else:
         seg = seg * w
+    if light:  # numpy's FFT: no import of scipy.fft (~0.2 s) for a caller that needs a few transforms
+        return np.fft.rfft(seg, n=n_fft, axis=-1)
+    import scipy.fft  # here, not at import: the measurement needs it, a model fit does not
+
     return scipy.fft.rfft(seg, n=n_fft, axis=-1, workers=-1)
 
 
@@ -239,9 +242,9 @@ def record_spectra(drive: np.ndarray, response: np.ndarray, fs_Hz: float, *,
     f, x = _as_records(drive, response)
     n = f.shape[1]
     w_drive, w_resp = spec.arrays(n)
-    F = _spectra(f, w_drive, n, n, n, detrend)[:, 0]            # (R, K)
-    X = _spectra(x, w_resp, n, n, n, detrend)[:, :, 0]          # (R, C, K)
-    return RecordSpectra(f_Hz=scipy.fft.rfftfreq(n, 1.0 / fs_Hz), S_ff=F.real ** 2 + F.imag ** 2,
+    F = _spectra(f, w_drive, n, n, n, detrend, light=True)[:, 0]            # (R, K)
+    X = _spectra(x, w_resp, n, n, n, detrend, light=True)[:, :, 0]          # (R, C, K)
+    return RecordSpectra(f_Hz=np.fft.rfftfreq(n, 1.0 / fs_Hz), S_ff=F.real ** 2 + F.imag ** 2,
                          S_xx=X.real ** 2 + X.imag ** 2, S_fx=F.conj()[:, None, :] * X)
 
 
@@ -351,7 +354,7 @@ def estimate_frf(drive: np.ndarray, response: np.ndarray, fs_Hz: float, *,
     logger.debug("FRF: %d records x %d segments, %d channels, nperseg %d, window %s",
                  n_records, n_segments, n_channels, seg_len, spec.text)
     return FRFEstimate(
-        f_Hz=scipy.fft.rfftfreq(fft_len, 1.0 / fs_Hz), H1=H1, H2=H2, coherence=coherence,
+        f_Hz=np.fft.rfftfreq(fft_len, 1.0 / fs_Hz), H1=H1, H2=H2, coherence=coherence,
         G_ff=G_ff, G_xx=G_xx, n_averages=n_avg, n_records=n_records, window=spec, fs_Hz=float(fs_Hz),
         n_fft=fft_len, nperseg=seg_len, noverlap=overlap, detrend=detrend,
         added_decay_rate_1_per_s=spec.decay_rate_1_per_s(seg_len, fs_Hz),
