@@ -1,9 +1,18 @@
-"""NI-DAQ over nidaqmx: the synchronized burst (Acquisition) and, optionally, the AO chirp (ChirpSource).
+"""NI-DAQ over nidaqmx: the synchronized burst (Acquisition), the AO chirp (ChirpSource), the closed loop.
 
 One finite AI task (drive monitor, velocity, optional AO loop-back) runs at ``fs_Hz``; when a drive was
 loaded, a finite AO task is clocked from ``/<dev>/ai/SampleClock`` so output and inputs share one clock.
 The AO task is written with ``auto_start=False`` and started before the AI task (it then waits for the
 first AI clock edge). An AO channel holds its last value, so 0 V is written in ``finally`` on every path.
+
+The closed loop (:meth:`NiDaqDevice.run_loop`) is a hardware-timed single-point loop: AI and AO tasks in
+``HW_TIMED_SINGLE_POINT`` mode on one sample clock (the AO clocked from ``/<dev>/ai/SampleClock``). Per
+clock: wait for it (``DAQmxWaitForNextSampleClock``, which says whether it was *late*: the program missed
+one), read one sample per input, compute, check the command with the watchdog, write it (it goes out at
+the next clock). nidaqmx-python does not wrap DAQmxWaitForNextSampleClock; it is called through the
+driver library nidaqmx loads (:func:`daqmx_wait_for_next_sample_clock`), as nidaqmx calls its own
+functions, unless the task object has a ``wait_for_next_sample_clock`` method (a later nidaqmx, or a
+fake). DAQmx's own late-read/late-write errors (-209800 .. -209802) count as missed deadlines too.
 
 Both roles of one device share a :class:`NiDaqDevice` through the rig's ``context.shared``.
 
@@ -13,6 +22,7 @@ Without NI's driver, ``import nidaqmx`` works but creating a Task raises ``nidaq
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import time
 from collections.abc import Callable
@@ -20,22 +30,58 @@ from typing import Any
 
 import numpy as np
 
-from labstand.errors import InstrumentError
+from labstand.errors import InstrumentError, TransportError
 from labstand.hal.base import InstrumentBase
+from labstand.hal.loop import LoopLimits, LoopRecord, LoopStep, LoopStop, Watchdog
 from labstand.hal.records import BurstRecord, Channel
 from labstand.hal.safety import check_source_waveform
 
 log = logging.getLogger(__name__)
 
 
-class DaqUnavailable(InstrumentError):
+class DaqUnavailable(TransportError):
     """NI-DAQmx (the driver) or the device is missing."""
 
 
 def _nidaqmx() -> Any:
-    import nidaqmx
-
+    try:
+        import nidaqmx
+    except ImportError as exc:
+        raise DaqUnavailable(f"the nidaqmx package does not import ({exc}); pip install nidaqmx, then install "
+                             "NI-DAQmx from ni.com", role="daq", operation="import nidaqmx") from exc
     return nidaqmx
+
+
+#: DAQmx errors that mean the program did not keep up with a hardware-timed single-point clock:
+#: read late, write late, Wait For Next Sample Clock detected missed clocks.
+LATE_ERROR_CODES: frozenset[int] = frozenset({-209800, -209801, -209802})
+
+
+def daqmx_wait_for_next_sample_clock(task: Any, timeout_s: float) -> bool:
+    """``DAQmxWaitForNextSampleClock`` on a nidaqmx Task: True when the clock was late (one was missed).
+
+    Called through the library nidaqmx itself loads, the way nidaqmx calls its own C functions
+    (``nidaqmx._lib.lib_importer``); errors go through the task's interpreter, so a late clock that
+    DAQmx reports as an error raises the usual DaqError (code -209802).
+    """
+    from nidaqmx._lib import lib_importer
+
+    c_func = lib_importer.windll.DAQmxWaitForNextSampleClock
+    if c_func.argtypes is None:
+        with c_func.arg_lock:
+            if c_func.argtypes is None:
+                c_func.argtypes = [lib_importer.task_handle, ctypes.c_double, ctypes.POINTER(ctypes.c_uint)]
+    is_late = ctypes.c_uint(0)
+    error_code = c_func(task._handle, float(timeout_s), ctypes.byref(is_late))
+    task._interpreter.check_for_error(error_code)
+    return bool(is_late.value)
+
+
+def _wait_for_clock(task: Any, timeout_s: float) -> bool:
+    method = getattr(task, "wait_for_next_sample_clock", None)
+    if callable(method):
+        return bool(method(timeout=timeout_s))
+    return daqmx_wait_for_next_sample_clock(task, timeout_s)
 
 
 def _default_device_info(name: str) -> dict[str, Any]:
@@ -101,14 +147,16 @@ class NiDaqDevice:
         except self._errors() as exc:
             raise DaqUnavailable(f"cannot create a DAQmx task ({exc}). Install NI-DAQmx from ni.com (the "
                                  "Python package alone is not enough) and check the device in NI MAX, or "
-                                 "use backend = \"sim\" for a dry run", instrument=self.name) from exc
+                                 "use backend = \"sim\" for a dry run", role="daq", port=self.device,
+                                 operation="create task") from exc
 
     def info(self) -> dict[str, Any]:
         try:
             return dict(self._device_info(self.device))
         except self._errors() as exc:
             raise DaqUnavailable(f"cannot query device {self.device!r} ({exc}); install NI-DAQmx and check "
-                                 "the device name in NI MAX", instrument=self.name) from exc
+                                 "the device name in NI MAX", role="daq", port=self.device,
+                                 operation="query device") from exc
 
     def write_zero(self) -> None:
         """Write 0 V on the AO channel with an on-demand task (an AO channel holds its last value)."""
@@ -116,13 +164,13 @@ class NiDaqDevice:
             return
         task = self.new_task("labstand_ao_zero")
         try:
-            task.ao_channels.add_ao_voltage_chan(f"{self.device}/{self.ao_channel}", min_val=-self.ao_range_V,
-                                                 max_val=self.ao_range_V)
+            self._add_output(task)
             task.write(0.0, auto_start=True)
             task.stop()
         except self._errors() as exc:
-            raise InstrumentError(f"could not write 0 V to {self.ao_channel}: {exc}; the AO may still hold a "
-                                  "drive level, switch the amplifier's HV off", instrument=self.name) from exc
+            raise TransportError(f"could not write 0 V to {self.ao_channel}: {exc}; the AO may still hold a "
+                                 "drive level, switch the amplifier's HV off", role="daq", port=self.device,
+                                 operation="write 0 V") from exc
         finally:
             task.close()
 
@@ -140,7 +188,8 @@ class NiDaqDevice:
                 task.close()
             except self._errors() as exc:  # the AO task must be released before 0 V can be written
                 log.error("%s: closing task failed: %s", self.name, exc)
-                first = first or InstrumentError(f"closing a DAQmx task failed: {exc}", instrument=self.name)
+                first = first or TransportError(f"closing a DAQmx task failed: {exc}", role="daq", port=self.device,
+                                                operation="close task")
         try:
             self.write_zero()
         except InstrumentError as exc:
@@ -149,9 +198,116 @@ class NiDaqDevice:
         if first is not None and not in_flight:
             raise first
 
+    def _input_specs(self) -> list[tuple[str, str, float]]:
+        specs = [("drive_monitor", self.monitor_channel, self.monitor_range_V),
+                 ("velocity", self.velocity_channel, self.velocity_range_V)]
+        if self.loopback_channel is not None:
+            specs.insert(0, ("drive_out", self.loopback_channel, self.ao_range_V))
+        return specs
+
+    def _channels(self, specs: list[tuple[str, str, float]], raw: np.ndarray) -> tuple[Channel, ...]:
+        return tuple(Channel(name=name, unit="V", range=(-rng, rng), samples=raw[i],
+                             clipped=bool(raw[i].size and np.max(np.abs(raw[i])) >= 0.999 * rng))
+                     for i, (name, _, rng) in enumerate(specs))
+
+    def _add_inputs(self, task: Any, specs: list[tuple[str, str, float]]) -> None:
+        for name, phys, rng in specs:
+            task.ai_channels.add_ai_voltage_chan(f"{self.device}/{phys}", name_to_assign_to_channel=name,
+                                                 min_val=-rng, max_val=rng)
+
+    def _add_output(self, task: Any) -> None:
+        task.ao_channels.add_ao_voltage_chan(f"{self.device}/{self.ao_channel}", min_val=-self.ao_range_V,
+                                             max_val=self.ao_range_V)
+
+    def run_loop(self, step: LoopStep, n_samples: int, fs_Hz: float, *, limits: LoopLimits,
+                 timeout_s: float = 10.0, planned: np.ndarray | None = None) -> LoopRecord:
+        """Hardware-timed single-point loop: per clock read every input, ``step``, check, write.
+
+        ``planned`` (the commands known in advance) changes nothing here: the hardware runs every sample.
+
+        The command returned for sample k is written for clock k + 1 after the watchdog passed it;
+        a late clock (or a DAQmx late error) or an over-limit command writes 0 V and ends the loop
+        (:class:`LoopRecord.stop` says why); any other failure writes 0 V and raises. The AO channel
+        is at 0 V when this returns or raises (written on the loop task, then on an on-demand task).
+        """
+        from nidaqmx.constants import AcquisitionType
+
+        if self.ao_channel is None:
+            raise InstrumentError("no ao_channel configured: this DAQ cannot drive a closed loop",
+                                  instrument=self.name)
+        if n_samples < 1 or abs(fs_Hz - limits.fs_Hz) > 1e-9 * fs_Hz:
+            raise ValueError(f"need n_samples >= 1 and fs_Hz equal to the limits' {limits.fs_Hz} Hz, got "
+                             f"{n_samples}, {fs_Hz}")
+        specs = self._input_specs()
+        names = [name for name, _, _ in specs]
+        watchdog = Watchdog(limits)
+        rows: list[list[float]] = []
+        commands: list[float] = []
+        compute: list[float] = []
+        stop: LoopStop | None = None
+        ai = ao = None
+        u_prev = 0.0
+        t_start = self._clock()
+        try:
+            ai = self.new_task("labstand_loop_ai")
+            self._add_inputs(ai, specs)
+            ai.timing.cfg_samp_clk_timing(fs_Hz, sample_mode=AcquisitionType.HW_TIMED_SINGLE_POINT)
+            ao = self.new_task("labstand_loop_ao")
+            self._add_output(ao)
+            ao.timing.cfg_samp_clk_timing(fs_Hz, source=f"/{self.device}/ai/SampleClock",
+                                          sample_mode=AcquisitionType.HW_TIMED_SINGLE_POINT)
+            ao.write(0.0)      # the value out at the first clock
+            ao.start()         # armed, waiting for the AI clock
+            t_start = self._clock()
+            ai.start()
+            for k in range(n_samples):
+                try:
+                    late = _wait_for_clock(ai, timeout_s)
+                    stop = watchdog.clock(k, late)
+                    if stop is not None:
+                        break
+                    sample = ai.read(timeout=timeout_s)
+                except self._errors() as exc:
+                    if getattr(exc, "error_code", None) in LATE_ERROR_CODES:
+                        stop = LoopStop("deadline", k, f"DAQmx reported a late sample clock at sample {k}: {exc}")
+                        break
+                    raise
+                values = np.asarray(sample, dtype=float).reshape(-1).tolist()  # one sample per channel
+                rows.append(values)
+                t0 = time.perf_counter()
+                u = float(step(k, dict(zip(names, values))))
+                compute.append(time.perf_counter() - t0)
+                commands.append(u)
+                stop = watchdog.command(k, u, u_prev)
+                if stop is not None:
+                    break
+                try:
+                    ao.write(u)
+                except self._errors() as exc:
+                    if getattr(exc, "error_code", None) in LATE_ERROR_CODES:
+                        stop = LoopStop("deadline", k, f"DAQmx reported a late write at sample {k}: {exc}")
+                        break
+                    raise
+                u_prev = u
+            if stop is not None:
+                log.warning("%s: closed loop stopped (%s): %s", self.name, stop.kind, stop.reason)
+                ao.write(0.0)  # out at the next clock, before the tasks are torn down
+        except BaseException as exc:
+            self._end_burst((ao, ai), in_flight=True)
+            if isinstance(exc, self._errors()):
+                raise InstrumentError(f"DAQmx error in the closed loop: {exc}", instrument=self.name) from exc
+            raise
+        self._end_burst((ao, ai), in_flight=False)
+        raw = np.array(rows, dtype=float).T.reshape(len(specs), -1)
+        inputs = BurstRecord(fs_Hz=float(fs_Hz), channels=self._channels(specs, raw), t_start_s=t_start)
+        return LoopRecord(inputs=inputs, command_V=np.asarray(commands, dtype=float), n_requested=int(n_samples),
+                          stop=stop, late_samples=watchdog.late_samples,
+                          compute_s_max=float(max(compute, default=0.0)),
+                          compute_s_mean=float(np.mean(compute)) if compute else 0.0)
+
     def acquire(self, n_samples: int, fs_Hz: float, fire: Callable[[], None] | None,
                 timeout_s: float) -> BurstRecord:
-        from nidaqmx.constants import AcquisitionType
+        AcquisitionType = _nidaqmx().constants.AcquisitionType
 
         if n_samples < 2 or not fs_Hz > 0:
             raise ValueError(f"need n_samples >= 2 and fs_Hz > 0, got {n_samples}, {fs_Hz}")
@@ -161,23 +317,17 @@ class NiDaqDevice:
             if drive.size != n_samples or drive_fs != fs_Hz:
                 raise InstrumentError(f"loaded drive has {drive.size} samples at {drive_fs} Hz but the burst asks "
                                       f"{n_samples} at {fs_Hz} Hz", instrument=self.name)
-        specs = [("drive_monitor", self.monitor_channel, self.monitor_range_V),
-                 ("velocity", self.velocity_channel, self.velocity_range_V)]
-        if self.loopback_channel is not None:
-            specs.insert(0, ("drive_out", self.loopback_channel, self.ao_range_V))
+        specs = self._input_specs()
         ai = ao = None
         try:
             ai = self.new_task("labstand_ai")
-            for name, phys, rng in specs:
-                ai.ai_channels.add_ai_voltage_chan(f"{self.device}/{phys}", name_to_assign_to_channel=name,
-                                                   min_val=-rng, max_val=rng)
+            self._add_inputs(ai, specs)
             ai.timing.cfg_samp_clk_timing(fs_Hz, sample_mode=AcquisitionType.FINITE, samps_per_chan=n_samples)
             if self.start_trigger is not None:
                 ai.triggers.start_trigger.cfg_dig_edge_start_trig(self.start_trigger)
             if drive is not None:
                 ao = self.new_task("labstand_ao")
-                ao.ao_channels.add_ao_voltage_chan(f"{self.device}/{self.ao_channel}", min_val=-self.ao_range_V,
-                                                   max_val=self.ao_range_V)
+                self._add_output(ao)
                 ao.timing.cfg_samp_clk_timing(fs_Hz, source=f"/{self.device}/ai/SampleClock",
                                               sample_mode=AcquisitionType.FINITE, samps_per_chan=n_samples)
                 ao.write(drive.tolist(), auto_start=False)
@@ -193,15 +343,12 @@ class NiDaqDevice:
         except BaseException as exc:
             self._end_burst((ao, ai), in_flight=True)
             if isinstance(exc, self._errors()):
-                raise InstrumentError(f"DAQmx error during the burst: {exc}", instrument=self.name) from exc
+                raise TransportError(f"DAQmx error during the burst: {exc}", role="daq", port=self.device,
+                                     operation="burst") from exc
             raise
         self._end_burst((ao, ai), in_flight=False)
         raw = raw.reshape(len(specs), -1)
-        channels = tuple(
-            Channel(name=name, unit="V", range=(-rng, rng), samples=raw[i],
-                    clipped=bool(np.max(np.abs(raw[i])) >= 0.999 * rng))
-            for i, (name, _, rng) in enumerate(specs))
-        return BurstRecord(fs_Hz=fs_Hz, channels=channels, t_start_s=t_start)
+        return BurstRecord(fs_Hz=fs_Hz, channels=self._channels(specs, raw), t_start_s=t_start)
 
 
 class NiDaqAcquisition(InstrumentBase):
@@ -227,11 +374,18 @@ class NiDaqAcquisition(InstrumentBase):
                 timeout_s: float = 10.0) -> BurstRecord:
         return self.dev.acquire(n_samples, fs_Hz, fire, timeout_s)
 
+    def loop_channel_names(self) -> tuple[str, ...]:
+        return self.channel_names()
+
+    def run_loop(self, step: LoopStep, n_samples: int, fs_Hz: float, *, limits: LoopLimits,
+                 timeout_s: float = 10.0, planned: np.ndarray | None = None) -> LoopRecord:
+        return self.dev.run_loop(step, n_samples, fs_Hz, limits=limits, timeout_s=timeout_s)
+
     def safe_state(self) -> None:
         self.dev.write_zero()
 
     def close(self) -> None:
-        """Tasks live only inside a burst, so there is nothing to release."""
+        """Tasks live only inside a burst or a loop, so there is nothing to release."""
 
 
 class NiDaqChirpSource(InstrumentBase):

@@ -110,7 +110,9 @@ def archive_frf_set(archive: "SessionArchive", block: str, *, estimator: str = "
     ``metadata`` carries what a fit needs: ``block``, ``tension_nominal_N``, ``reference`` (one of
     ``labstand.archive.FRF_REFERENCES``), ``rig_config``, ``tension_readings_N``, ``n_averages``,
     ``point_indices`` and ``statuses``; per point ``point_tensions_N`` (its own load-cell tension),
-    ``point_order`` (measuring order) and ``scan_flags`` (the scan's flag or None), and ``reading_noise_N``.
+    ``point_order`` (measuring order) and ``scan_flags`` (the scan's flag or None), and ``reading_noise_N``;
+    and what an analysis should say of an archive that stopped early: ``planned_points``, ``missing_points``
+    (1-based numbers of the planned points not finished) and ``archive_status``.
 
     Raises
     ------
@@ -131,6 +133,8 @@ def archive_frf_set(archive: "SessionArchive", block: str, *, estimator: str = "
                               "reprocess the points against one drive record")
     matrix = stack_frfs(pairs, estimator=estimator)
     indices = [int(a["point_index"]) for a, _ in pairs]
+    done = archive.completed_points(block)
+    missing = tuple(i + 1 for i in range(len(archive.plan.x_m)) if i not in done)
     readings = tuple(float(v) for a, _ in pairs for v in (a.get("tension_before_N"), a.get("tension_after_N"))
                      if isinstance(v, (int, float)) and math.isfinite(v))
     return FrfSet(
@@ -148,6 +152,7 @@ def archive_frf_set(archive: "SessionArchive", block: str, *, estimator: str = "
                   "point_order": tuple(measurement_order([a for a, _ in pairs])),
                   "scan_flags": tuple(scan_flag(a) for a, _ in pairs),
                   "reading_noise_N": reading_noise_N([a for a, _ in pairs]),
+                  "planned_points": len(archive.plan.x_m), "missing_points": missing, "archive_status": archive.status,
                   "simulated": archive.metadata.simulated})
 
 

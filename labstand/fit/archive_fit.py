@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from labstand import progress
 from labstand.archive import FRF_REFERENCES, ArchiveError, SessionArchive
 from labstand.archive.frames import MIN_READING_STD_N
 from labstand.errors import ConfigError, DataFormatError
@@ -78,6 +79,7 @@ class ArchiveFit:
     point_tensions_N : each fitted point's load-cell tension (mean of its FRF's readings) [N]
     flagged_points : points the scan flagged (1-based number and the reason)
     elapsed_s : wall time of the whole call: reading, fit and bootstrap [s]
+    skipped_points : damaged point files of the block left out of the fit (``DamagedPoint.as_dict()``)
     """
 
     directory: str
@@ -106,6 +108,7 @@ class ArchiveFit:
                 "loadcell_offset_N": mean_reading - tension if math.isfinite(mean_reading) else None,
                 "drift_N_per_point": None if r.drift is None else r.drift.value,
                 "point_offsets_N": {str(p.number): p.tension_offset_N for p in r.points}}
+    skipped_points: tuple[dict[str, Any], ...] = ()
 
     def as_dict(self) -> dict:
         out = self.result.as_dict()
@@ -114,6 +117,7 @@ class ArchiveFit:
                     "n_averages": self.n_averages, "n_points": int(self.result.point_rms.size),
                     "tension": self.tension_summary(),
                     "flagged_points": [{"number": n, "reason": why} for n, why in self.flagged_points],
+                    "skipped_points": [dict(d) for d in self.skipped_points],
                     "fit_elapsed_s": self.result.elapsed_s,
                     "elapsed_s": self.elapsed_s if math.isfinite(self.elapsed_s) else self.result.elapsed_s})
         return out
@@ -189,6 +193,34 @@ def _burst_spectra(archive: SessionArchive, block: str, frf_set: FrfSet, estimat
     return BurstSpectra(S_fx=S_num, S_ff=S_den, n_bursts=np.array([r[2] for r in rows]))
 
 
+def _ranges(numbers: Sequence[int]) -> str:
+    """``[1, 2, 3, 7]`` -> ``'1-3, 7'``."""
+    runs: list[list[int]] = []
+    for n in numbers:
+        if runs and n == runs[-1][-1] + 1:
+            runs[-1].append(n)
+        else:
+            runs.append([n])
+    return ", ".join(f"{r[0]}" if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in runs)
+
+
+def _warn_missing_points(frf_set: FrfSet) -> None:
+    """An archive block that stopped early (Ctrl-C, a fault, a kill) is fitted on what it has, but says so."""
+    meta = frf_set.metadata
+    missing = meta.get("missing_points") or ()
+    if missing:
+        planned = meta.get("planned_points")
+        archive = ", ".join(str(p) for p in frf_set.source)
+        log.warning("%s block %s: %d of %s points missing (archive status %s): points %s; the fit uses the others "
+                    "(continue the measurement with: labstand run --resume %s)", archive, frf_set.name,
+                    len(missing), planned, meta.get("archive_status"), _ranges(missing), archive)
+
+
+#: The fit's progress stages: FRFs read, modes identified, modal-data stage, FRF stage.
+FIT_STAGES = 4
+
+
+@progress.stages("fit", total=FIT_STAGES)
 def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
                 free: Sequence[str] | str = DEFAULT_FREE, band_Hz: tuple[float, float] = DEFAULT_BAND_HZ,
                 estimator: str = "H1", tension_prior: TensionPrior | str | None = None,
@@ -238,10 +270,14 @@ def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
         kept = ~np.isin(numbers, [int(v) for v in exclude_points if not isinstance(v, bool) and float(v).is_integer()])
         if kept.sum() >= 3:
             spectra = _burst_spectra(archive, block, frf_set, estimator, _window(archive.plan.details), kept)
-    fit = fit_frf_set(frf_set, free=free, band_Hz=band_Hz, tension_prior=tension_prior, design=design,
-                      n_averages=n_averages, tension_model=tension_model, exclude_points=exclude_points,
-                      burst_spectra=spectra, **kwargs)
-    return replace(fit, directory=str(directory), elapsed_s=time.perf_counter() - t0)
+    # undecorated: its stages tick this function's bar
+    fit = fit_frf_set.__wrapped__(frf_set, free=free, band_Hz=band_Hz,  # type: ignore[attr-defined]
+                                  tension_prior=tension_prior, design=design, n_averages=n_averages,
+                                  tension_model=tension_model, exclude_points=exclude_points,
+                                  burst_spectra=spectra, **kwargs)
+    # a damaged point file was left out of the block's FRFs with a warning: the result lists it
+    skipped = tuple(d.as_dict() for d in archive.damaged_points() if d.block == block)
+    return replace(fit, directory=str(directory), skipped_points=skipped, elapsed_s=time.perf_counter() - t0)
 
 
 def _point_numbers(frf_set: FrfSet) -> np.ndarray:
@@ -252,6 +288,7 @@ def _point_numbers(frf_set: FrfSet) -> np.ndarray:
     return np.arange(1, frf_set.H.shape[0] + 1)
 
 
+@progress.stages("fit", total=FIT_STAGES)
 def fit_frf_set(frf_set: FrfSet, *, free: Sequence[str] | str = DEFAULT_FREE,
                 band_Hz: tuple[float, float] = DEFAULT_BAND_HZ, tension_prior: TensionPrior | str | None = None,
                 design: StripDesign | None = None, n_averages: int | None = None, tension_N: float | None = None,
@@ -284,6 +321,7 @@ def fit_frf_set(frf_set: FrfSet, *, free: Sequence[str] | str = DEFAULT_FREE,
         raise ConfigError("unknown tension model", key="tension_model", value=tension_model,
                           allowed=", ".join(TENSION_MODELS))
     where = frf_set.where
+    _warn_missing_points(frf_set)
     if frf_set.x_m is None or not np.all(np.isfinite(frf_set.x_m)):
         raise ConfigError(f"{where}: the FRFs have no position for every response; give them from the file's "
                           "geometry (UFF 15/2411), '# x_mm:' in a CSV, or --x-mm", key="--x-mm")
@@ -337,6 +375,7 @@ def fit_frf_set(frf_set: FrfSet, *, free: Sequence[str] | str = DEFAULT_FREE,
     H, coherence = mobility.matrix(0)
     log.info("fitting %s: %d points, reference %s (x%g), n_averages %s, tension model %s", where, H.shape[0],
              reference, scale, n_avg, tension_model)
+    progress.advance("identifying modes")
     result = fit_frfs(mobility.f_Hz, mobility.x_m, H, coherence=coherence, design=nominal, free=free,
                       band_Hz=band_Hz, drive="amplifier", amplifier_gain=scale, n_averages=n_avg,
                       tension_prior=tension_prior, tension_offsets_N=offsets, tension_offset_std_N=offset_std,

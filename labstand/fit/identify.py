@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from labstand import progress
 from labstand.errors import ConfigError, DataFormatError
 from labstand.fit.modal_id import (DEFAULT_RESIDUAL_POWERS, ModalIdentification, StabilityCriteria, identify_with_poles,
                                    peak_pick, select_poles, stabilization_chart)
@@ -116,6 +117,7 @@ class SetIdentification:
         return {"set": self.frf_set.name, "band_Hz": list(self.band_Hz), "order": self.order,
                 "df_Hz": self.frf_set.df_Hz, "n_responses": self.frf_set.n_responses,
                 "responses": self.frf_set.response_labels(),
+                "x_m": None if x is None else [None if math.isnan(v) else float(v) for v in x],
                 "x_mm": None if x is None else [None if math.isnan(v) else 1e3 * v for v in x],
                 "frf": f"{self.frf_set.quantity} [{self.frf_set.unit_text}]",
                 "modes": [m.as_dict() for m in self.modes]}
@@ -133,9 +135,7 @@ class SourceIdentification:
         out = {"source": str(self.source.path), "kind": self.source.kind, "notes": list(self.source.notes),
                "modes": first["modes"], "band_Hz": first["band_Hz"], "order": first["order"],
                "df_Hz": first["df_Hz"], "set": first["set"], "responses": first["responses"],
-               "x_mm": first["x_mm"], "frf": first["frf"]}
-        if len(self.sets) > 1:
-            out["sets"] = [s.as_dict() for s in self.sets]
+               "x_m": first["x_m"], "x_mm": first["x_mm"], "frf": first["frf"], "sets": [s.as_dict() for s in self.sets]}
         return out
 
 
@@ -283,5 +283,10 @@ def identify_source(source: str | Path, *, band_Hz: tuple[float, float] | None =
     """
     read = read_frf_source(source, blocks=blocks, estimator=estimator, geometry=geometry, time=time)
     sets = tuple(s.with_positions(x_m) if x_m is not None else s for s in read.sets)
-    return SourceIdentification(source=read, sets=tuple(identify_frf_set(s, band_Hz=band_Hz, order=order,
-                                                                          n_modes=n_modes) for s in sets))
+    identified = []
+    with progress.bar(total=len(sets), desc="identify", unit="set") as meter:
+        for s in sets:
+            meter.set_postfix_str(s.name)
+            identified.append(identify_frf_set(s, band_Hz=band_Hz, order=order, n_modes=n_modes))
+            meter.update()
+    return SourceIdentification(source=read, sets=tuple(identified))

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from labstand import progress
 from labstand.errors import ConfigError
 from labstand.fit import uncertainty as unc
 from labstand.fit.frf_model import FrfModel
@@ -549,6 +550,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     nfev: dict[str, int] = {}  # model evaluations per stage
 
     # -- stage 2: modal data ---------------------------------------------------------------
+    progress.advance("fitting modal data")
     modal = [i for i, n in enumerate(names) if PARAMETERS[n].modal]
     theta0 = theta.copy()
     if modal:
@@ -585,6 +587,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
         log.info("modal stage: %s after %d evaluations", dict(zip(names, vec.to_values(theta))), sol.nfev)
 
     # -- stage 3: FRFs -----------------------------------------------------------------------
+    progress.advance("fitting FRFs")
     Hl = Hmeas[:, lines]
     W = _weights(None if coh is None else coh[:, lines], Hl.shape, n_averages)
     W = np.where(np.isfinite(Hl) & (Hl != 0), W, 0.0)

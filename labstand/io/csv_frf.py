@@ -22,8 +22,8 @@ Columns
 - **its coherence** ``NAME_coherence`` (or ``NAME_coh``), optional; all responses or none;
 - the separator before the part may be ``_``, ``.``, ``-`` or a space; text after the part is a unit:
   ``[unit]`` at the end of the header, or labstand's ``_m_per_s_per_V`` (``m/s`` per ``V``);
-- an estimator token ending ``NAME`` (``p007_H1_re``) is kept as the estimator and dropped from the name,
-  so ``p007_coherence`` belongs to it; pandas' unnamed index column is ignored.
+- an estimator token ending ``NAME`` (``point_8_H1_re``) is kept as the estimator and dropped from the name,
+  so ``point_8_coherence`` belongs to it; pandas' unnamed index column is ignored.
 
 The ``# key: value`` lines may give ``quantity`` (receptance, mobility, accelerance),
 ``response_unit``, ``reference_unit``, ``estimator`` and the response positions ``x_mm`` or ``x_m``
@@ -267,7 +267,10 @@ def _positions(path: Path, meta: dict[str, str], names: Sequence[str]) -> np.nda
     try:
         table = pd.read_csv(points)
         rows = table[table["block"] == block]
-        by_index = {f"p{int(i):03d}": float(x) for i, x in zip(rows["point_index"], rows["x_m"])}
+        by_index = {}
+        for i, x in zip(rows["point_index"], rows["x_m"]):
+            # point_8: the 1-based column names; p007: the 0-based ones of exports before them
+            by_index[f"point_{int(i) + 1}"] = by_index[f"p{int(i):03d}"] = float(x)
     except (KeyError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
         logger.warning("%s: positions not taken from %s: %s", path, points, exc)
         return None

@@ -209,7 +209,9 @@ def _points_table(state: LiveState, block: str) -> str:
 
 
 def _banner(state: LiveState, *, final: bool, report: Path | None, report_pending: bool) -> str:
-    parts = ["SIMULATED rig" if state.simulated else "real rig", f"archive {_e(state.archive)}"]
+    kind = ("SIMULATED rig" if state.simulated is True else "real rig" if state.simulated is False
+            else "MIXED rig (some roles simulated)")
+    parts = [kind, f"archive {_e(state.archive)}"]
     parts.append(f"{state.points_done} of {state.points_total} points of this run done")
     if state.end is None:
         a = state.last_attempt

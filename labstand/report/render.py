@@ -34,6 +34,14 @@ def _draw(plot: Callable[..., Any], args: tuple, kwargs: dict) -> bytes:
     return png_bytes(plot(*args, **kwargs))
 
 
+def _in_worker(job: Callable[..., Any], args: tuple, kwargs: dict) -> Any:
+    """A job in a worker process: it draws no progress bar (the terminal's bar is the report's own)."""
+    from labstand import progress
+
+    with progress.enabled(False):
+        return job(*args, **kwargs)
+
+
 def default_workers() -> int:
     text = os.environ.get(WORKERS_ENV)
     if text is not None:
@@ -57,7 +65,7 @@ class Renderer:
     def submit(self, job: Callable[..., Any], *args: Any, **kwargs: Any) -> Future:
         """``job(*args, **kwargs)`` in a worker (or now, inline); its result or exception in the future."""
         if self._pool is not None:
-            return self._pool.submit(job, *args, **kwargs)
+            return self._pool.submit(_in_worker, job, args, kwargs)
         future: Future = Future()
         try:
             future.set_result(job(*args, **kwargs))

@@ -31,7 +31,7 @@ import numpy as np
 
 from labstand.archive.records import Attempt, BurstData, FrfData, PointRecord, utc_now
 from labstand.errors import InstrumentError
-from labstand.hal.records import BurstRecord
+from labstand.hal.records import BurstRecord, finite_reading
 from labstand.scan.capabilities import SettleClock
 from labstand.scan.interrupt import checkpoint
 from labstand.scan.plan import ScanPlan
@@ -88,6 +88,14 @@ def _velocity_usage(record: BurstRecord) -> float:
     return float(np.max(np.abs(channel.samples))) / full if full > 0 else 0.0
 
 
+def _range(value: Any) -> float:
+    return finite_reading(value, role="vibrometer", quantity="velocity range", positive=True)
+
+
+def _tension(rig: Any) -> float:
+    return finite_reading(rig.load_cell.read_tension_N(), role="load_cell", quantity="tension reading")
+
+
 def auto_range(rig: Any, plan: ScanPlan) -> tuple[float, int]:
     """Pick the vibrometer range for this point from trial bursts.
 
@@ -96,8 +104,9 @@ def auto_range(rig: Any, plan: ScanPlan) -> tuple[float, int]:
     finer range would keep it under 50 %. Returns (sensitivity m/s per V in use, trial bursts fired).
     """
     vib = rig.vibrometer
-    ranges = sorted(float(r) for r in vib.available_ranges())
-    current = float(vib.get_range())
+    ranges = sorted(finite_reading(r, role="vibrometer", quantity="available range", positive=True)
+                    for r in vib.available_ranges())
+    current = _range(vib.get_range())
     went_coarser = False
     bursts = 0
     for _ in range(2 * len(ranges) + 1):
@@ -109,7 +118,7 @@ def auto_range(rig: Any, plan: ScanPlan) -> tuple[float, int]:
             if not coarser:
                 log.warning("vibrometer over-range at its coarsest range %g m/s/V", current)
                 return current, bursts
-            current = float(vib.set_range(coarser[0]))
+            current = _range(vib.set_range(coarser[0]))
             went_coarser = True
             log.info("over-range: vibrometer to %g m/s/V", current)
             continue
@@ -117,7 +126,7 @@ def auto_range(rig: Any, plan: ScanPlan) -> tuple[float, int]:
         if not went_coarser and usage < _DOWNRANGE_BELOW:
             finer = [r for r in ranges if r < current * (1 - 1e-9) and usage * current / r <= _DOWNRANGE_HEADROOM]
             if finer:
-                current = float(vib.set_range(min(finer)))
+                current = _range(vib.set_range(min(finer)))
                 log.info("signal uses %.1f%% of the input: vibrometer to %g m/s/V", 100 * usage, current)
                 went_coarser = True  # one step down at most, then only up: no hunting
                 continue
@@ -125,8 +134,11 @@ def auto_range(rig: Any, plan: ScanPlan) -> tuple[float, int]:
     return current, bursts
 
 
-def acquire_bursts(rig: Any, plan: ScanPlan, command_V: np.ndarray, sensitivity_m_s_per_V: float) -> BurstSet:
-    """Fire ``plan.acquisition.averages`` bursts and convert them (velocity volts -> m/s)."""
+def acquire_bursts(rig: Any, plan: ScanPlan, command_V: np.ndarray, sensitivity_m_s_per_V: float, *,
+                   on_burst: Callable[[BurstRecord], None] | None = None) -> BurstSet:
+    """Fire ``plan.acquisition.averages`` bursts and convert them (velocity volts -> m/s).
+
+    ``on_burst`` sees every raw record as acquired (channel ranges and clipping included)."""
     n_b = plan.acquisition.averages
     n = plan.acquisition.n_samples
     cmd = np.empty((n_b, n))
@@ -140,6 +152,8 @@ def acquire_bursts(rig: Any, plan: ScanPlan, command_V: np.ndarray, sensitivity_
     conditioned_like_monitor = monitor_conditioning(rig, plan.acquisition.fs_Hz)
     for b in range(n_b):
         record = fire_burst(rig, plan)
+        if on_burst is not None:
+            on_burst(record)
         over.append(bool(rig.vibrometer.overrange()))
         clipped.update(c.name for c in record.channels if c.clipped)
         # the acquired loop-back of the source output, when the DAQ has one, is the truer command
@@ -155,6 +169,17 @@ def acquire_bursts(rig: Any, plan: ScanPlan, command_V: np.ndarray, sensitivity_
                     monitor_gain_estimate=float(np.median(gains)))
 
 
+def conditioning_low_pass(rig: Any, channel: str) -> LowPassSpec | None:
+    """The analog low-pass the rig file's ``[conditioning]`` puts on ``channel``, or None (``rig``: an
+    opened Rig, or the RigConfig a rig file loads to)."""
+    config = getattr(rig, "config", rig)
+    conditioning = getattr(config, "conditioning", None)
+    if not conditioning or channel not in conditioning["channels"]:
+        return None
+    return LowPassSpec(cutoff_Hz=float(conditioning["low_pass_cutoff_Hz"]),
+                       order=int(conditioning["low_pass_order"]), kind=str(conditioning["low_pass_kind"]))
+
+
 def monitor_conditioning(rig: Any, fs_Hz: float) -> Callable[[np.ndarray], np.ndarray]:
     """What the monitor's analog path does to gain x input before the DAQ samples it.
 
@@ -162,12 +187,9 @@ def monitor_conditioning(rig: Any, fs_Hz: float) -> Callable[[np.ndarray], np.nd
     rig file's ``[conditioning]``). The read-back check must compare it with gain x input through that
     filter, or the filter's phase alone fails every burst. Identity when the monitor is unfiltered.
     """
-    config = getattr(rig, "config", None)
-    conditioning = getattr(config, "conditioning", None)
-    if not conditioning or "drive_monitor" not in conditioning["channels"]:
+    spec = conditioning_low_pass(rig, "drive_monitor")
+    if spec is None:
         return lambda u: u
-    spec = LowPassSpec(cutoff_Hz=float(conditioning["low_pass_cutoff_Hz"]),
-                       order=int(conditioning["low_pass_order"]), kind=str(conditioning["low_pass_kind"]))
     return discretise_low_pass(spec, float(fs_Hz)).apply
 
 
@@ -248,13 +270,14 @@ def gate(plan: ScanPlan, tension_nominal_N: float, bursts: BurstSet, frf: FrfDat
 
 
 def measure_attempt(rig: Any, plan: ScanPlan, tension_nominal_N: float, command_V: np.ndarray,
-                    sensitivity_m_s_per_V: float, ranging_bursts: int,
-                    block_tensions_N: Sequence[float] = ()) -> Attempt:
-    """One attempt at the current position: tension, bursts, tension, FRF, gate."""
+                    sensitivity_m_s_per_V: float, ranging_bursts: int, *, block_tensions_N: Sequence[float] = (),
+                    on_burst: Callable[[BurstRecord], None] | None = None) -> Attempt:
+    """One attempt at the current position: tension, bursts, tension, FRF, gate (``block_tensions_N``: see
+    :func:`gate`; ``on_burst``: see :func:`acquire_bursts`)."""
     started = utc_now()
-    tension_before = float(rig.load_cell.read_tension_N())
-    bursts = acquire_bursts(rig, plan, command_V, sensitivity_m_s_per_V)
-    tension_after = float(rig.load_cell.read_tension_N())
+    tension_before = _tension(rig)
+    bursts = acquire_bursts(rig, plan, command_V, sensitivity_m_s_per_V, on_burst=on_burst)
+    tension_after = _tension(rig)
     finished = utc_now()
     scale = monitor_to_input_scale(rig)
     est = estimate_frf(bursts.drive_monitor_V * scale, bursts.velocity_m_s, plan.acquisition.fs_Hz,
@@ -313,7 +336,8 @@ def measure_point(rig: Any, plan: ScanPlan, *, block: str, tension_nominal_N: fl
     attempts: list[Attempt] = []
     for k in range(plan.quality.max_retries + 1):
         sensitivity, ranging = auto_range(rig, plan)
-        attempt = measure_attempt(rig, plan, tension_nominal_N, command, sensitivity, ranging, block_tensions_N)
+        attempt = measure_attempt(rig, plan, tension_nominal_N, command, sensitivity, ranging,
+                                  block_tensions_N=block_tensions_N)
         attempts.append(attempt)
         if on_attempt is not None:
             on_attempt(k, attempt)

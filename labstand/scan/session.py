@@ -48,11 +48,22 @@ Keys (every table optional except ``[session].rig``; defaults are the ScanPlan d
 
     [scan]
     home_stage = true
+
+    [control]                        # a closed-loop session instead of a scan (labstand.scan.control_plan)
+    sensor_x_m = 0.1142              # the points are then the sensor point alone: no [points] table
+    ...
+
+The file is read as UTF-8. Path values are checked before the file system sees them (no NUL, no name
+longer than 255 bytes; ``output_dir`` must be creatable), every number must be finite, and the plan's
+size is bounded before anything is allocated (:data:`labstand.scan.plan.MAX_POINTS`, ``MAX_TENSION_BLOCKS``,
+``MAX_RECORD_SAMPLES``, ``MAX_POINT_MEMORY_BYTES``).
 """
 
 from __future__ import annotations
 
 import logging
+import math
+import os
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -60,19 +71,28 @@ from typing import Any
 
 from labstand.errors import ConfigError
 from labstand.rig.loader import read_toml
-from labstand.scan.plan import (STRIP_LENGTH_M, AcquisitionSettings, QualityGate, ScanPlan, config_message,
-                                equally_spaced_points)
+from labstand.scan.control_plan import ControlPlan, FrfTests, RingDownTests
+from labstand.scan.plan import (MAX_POINTS, STRIP_LENGTH_M, AcquisitionSettings, QualityGate, ScanPlan,
+                                config_message, equally_spaced_points)
 from labstand.signals.chirp import ChirpSpec
 
 log = logging.getLogger(__name__)
 
 _NUMBER = "a number"
+#: Longest path a session file may give (rig, output_dir), characters; longest single name, bytes.
+MAX_PATH_LENGTH = 4096
+MAX_NAME_BYTES = 255
+#: Longest session name (it becomes part of the archive folder's name).
+MAX_NAME_LENGTH = 200
+#: Longest list a session file may give (points.x_m, tension.nominal_N); the plan bounds each further.
+MAX_LIST_LENGTH = MAX_POINTS
 
 
 @dataclass(frozen=True)
 class _Key:
-    kind: str  # "float", "int", "bool", "str", "float_list", "float_or_list"
+    kind: str  # "float", "int", "bool", "str", "float_list", "float_or_list", "int_list", "str_list", "table"
     allowed: str = ""
+    table: dict[str, "_Key"] | None = None  # the keys of a sub-table
 
 
 SCHEMA: dict[str, dict[str, _Key]] = {
@@ -92,6 +112,20 @@ SCHEMA: dict[str, dict[str, _Key]] = {
                 "max_retries": _Key("int", "0 .. 20"), "check_monitor": _Key("bool"),
                 "coherence_quantile": _Key("float", "0 <= q < 1")},
     "scan": {"home_stage": _Key("bool")},
+    "control": {
+        "sensor_x_m": _Key("float", "a position on the strip in m"), "fs_Hz": _Key("float"),
+        "design_modes": _Key("int"), "q1": _Key("float"), "q2": _Key("float"), "r": _Key("float"),
+        "process_noise": _Key("float"), "measurement_noise": _Key("float"), "actuator_scale": _Key("float"),
+        "design_elements": _Key("int"), "controller": _Key("str_list", 'a list of "off" and/or "on"'),
+        "max_command_V": _Key("float"), "max_late_samples": _Key("int"),
+        "vibrometer_range_mm_s_per_V": _Key("float"), "search_alternatives": _Key("bool"),
+        "ring_down": _Key("table", "[control.ring_down]", table={
+            "modes": _Key("int_list", "a list of mode numbers (1-based)", ), "cycles": _Key("int"),
+            "amplitude_V": _Key("float"), "initial_condition": _Key("bool"), "record_s": _Key("float"),
+            "settle_s": _Key("float")}),
+        "frf": _Key("table", "[control.frf]", table={
+            "enabled": _Key("bool"), "averages": _Key("int"), "record_s": _Key("float")}),
+    },
 }
 
 
@@ -114,6 +148,8 @@ class Session:
     plan : ScanPlan
     config : dict
         The resolved session as plain data (what the archive stores and ``--resume`` rebuilds from).
+    control : ControlPlan or None
+        A closed-loop session's controller and tests (the ``[control]`` table); None for a scan.
     """
 
     name: str
@@ -124,6 +160,7 @@ class Session:
     output_dir: Path
     plan: ScanPlan
     config: dict[str, Any]
+    control: ControlPlan | None = None
 
 
 def _check_value(file: str, table: str, key: str, spec: _Key, value: Any) -> Any:
@@ -145,20 +182,87 @@ def _check_value(file: str, table: str, key: str, spec: _Key, value: Any) -> Any
             raise bad("must be an integer")
         return value
     if spec.kind == "float":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise bad(f"must be {_NUMBER}")
-        return float(value)
+        return _finite(value, file, full, spec.allowed)
+    if spec.kind == "table":
+        if not isinstance(value, Mapping):
+            raise bad("must be a table")
+        return _checked_table(file, full, spec.table or {}, value)
+    if spec.kind in ("int_list", "str_list"):
+        want, what = (int, "integers") if spec.kind == "int_list" else (str, "strings")
+        if not isinstance(value, list):
+            raise bad(f"must be a list of {what}")
+        if len(value) > MAX_LIST_LENGTH:
+            raise bad(f"has {len(value)} values, more than any plan allows ({MAX_LIST_LENGTH})")
+        for i, v in enumerate(value):
+            if isinstance(v, bool) or not isinstance(v, want):
+                raise ConfigError(f"must be one of a list of {what}", file=file, key=f"{full}[{i}]", value=v,
+                                  allowed=spec.allowed)
+        return list(value)
     if spec.kind in ("float_list", "float_or_list"):
         if spec.kind == "float_or_list" and isinstance(value, (int, float)) and not isinstance(value, bool):
-            return [float(value)]
+            return [_finite(value, file, full, spec.allowed)]
         if not isinstance(value, list) or not value:
             raise bad("must be a non-empty list of numbers")
-        for i, v in enumerate(value):
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ConfigError(f"must be {_NUMBER}", file=file, key=f"{full}[{i}]", value=v,
-                                  allowed=spec.allowed)
-        return [float(v) for v in value]
+        if len(value) > MAX_LIST_LENGTH:
+            raise bad(f"has {len(value)} values, more than any plan allows ({MAX_LIST_LENGTH})")
+        return [_finite(v, file, f"{full}[{i}]", spec.allowed) for i, v in enumerate(value)]
     raise AssertionError(spec.kind)  # pragma: no cover - schema typo
+
+
+def _checked_table(file: str, table: str, keys: Mapping[str, _Key], content: Mapping[str, Any]) -> dict[str, Any]:
+    checked: dict[str, Any] = {}
+    for key, value in content.items():
+        if key not in keys:
+            raise ConfigError("unknown key", file=file, key=f"{table}.{key}", value=value,
+                              allowed=", ".join(sorted(keys)))
+        checked[key] = _check_value(file, table, key, keys[key], value)
+    return checked
+
+
+def _finite(value: Any, file: str, key: str, allowed: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"must be {_NUMBER}", file=file, key=key, value=value, allowed=allowed or _NUMBER)
+    try:
+        number = float(value)
+    except OverflowError:  # an integer with hundreds of digits
+        number = math.inf
+    if not math.isfinite(number):
+        raise ConfigError("must be a finite number (not NaN or inf)", file=file, key=key, value=value,
+                          allowed=allowed or _NUMBER)
+    return number
+
+
+def _path_value(value: str, file: str, key: str, allowed: str) -> Path:
+    """A path written in a session file, checked before the file system sees it: no NUL, no name longer
+    than a file system takes, not absurdly long."""
+    if not value.strip() or "\0" in value or len(value) > MAX_PATH_LENGTH:
+        raise ConfigError("not a usable path", file=file, key=key, value=value,
+                          allowed=f"{allowed}: no NUL characters, at most {MAX_PATH_LENGTH} characters")
+    too_long = [part for part in Path(value).parts if len(os.fsencode(part)) > MAX_NAME_BYTES]
+    if too_long:
+        raise ConfigError(f"a folder or file name is longer than {MAX_NAME_BYTES} bytes", file=file, key=key,
+                          value=value, allowed=f"{allowed} with names of at most {MAX_NAME_BYTES} bytes")
+    return Path(value)
+
+
+def _check_output_dir(path: Path, file: str, key: str) -> None:
+    """The archive's parent folder must exist or be creatable: its nearest existing ancestor is a writable
+    folder (so an archive path that cannot be made is refused now, not after the rig was opened)."""
+    probe = path.absolute()
+    try:
+        while not probe.exists():
+            if probe.parent == probe:
+                break
+            probe = probe.parent
+        if not probe.is_dir():
+            raise ConfigError(f"cannot hold archives: {probe} is a file, not a folder", file=file, key=key,
+                              value=str(path), allowed="a folder, or a path that can be created")
+        if not os.access(probe, os.W_OK | os.X_OK):
+            raise ConfigError(f"cannot hold archives: {probe} is not writable", file=file, key=key,
+                              value=str(path), allowed="a folder you can write to")
+    except OSError as exc:
+        raise ConfigError(f"cannot be used: {exc.strerror or exc}", file=file, key=key, value=str(path),
+                          allowed="a folder path") from None
 
 
 def _validated_tables(data: Mapping[str, Any], file: str) -> dict[str, dict[str, Any]]:
@@ -168,15 +272,27 @@ def _validated_tables(data: Mapping[str, Any], file: str) -> dict[str, dict[str,
             raise ConfigError("unknown table", file=file, key=table, allowed=", ".join(f"[{t}]" for t in SCHEMA))
         if not isinstance(content, Mapping):
             raise ConfigError("must be a table", file=file, key=table, value=content, allowed=f"[{table}]")
-        keys = SCHEMA[table]
-        checked: dict[str, Any] = {}
-        for key, value in content.items():
-            if key not in keys:
-                raise ConfigError("unknown key", file=file, key=f"{table}.{key}", value=value,
-                                  allowed=", ".join(sorted(keys)))
-            checked[key] = _check_value(file, table, key, keys[key], value)
-        out[table] = checked
+        out[table] = _checked_table(file, table, SCHEMA[table], content)
     return out
+
+
+def _control_plan(values: Mapping[str, Any], file: str) -> ControlPlan:
+    """The [control] table (already type-checked) as a ControlPlan; errors name the file and key."""
+    values = dict(values)
+    if "sensor_x_m" not in values:
+        raise ConfigError("missing required key", file=file, key="control.sensor_x_m",
+                          allowed="the vibrometer point the controller uses, in m from the left grip")
+    try:
+        ring = dict(values.pop("ring_down", {}))
+        if "modes" in ring:
+            ring["modes"] = tuple(ring["modes"])
+        values["ring_down"] = RingDownTests(**ring)
+        values["frf"] = FrfTests(**values.pop("frf", {}))
+        if "controller" in values:
+            values["controller"] = tuple(values["controller"])
+        return ControlPlan(**values)
+    except ConfigError as exc:
+        raise ConfigError(config_message(exc), file=file, key=exc.key, value=exc.value, allowed=exc.allowed) from exc
 
 
 def _rebased(exc: ConfigError, file: str, table: str, rename: Mapping[str, str] | None = None) -> ConfigError:
@@ -220,9 +336,14 @@ def session_from_mapping(data: Mapping[str, Any], *, file: str | Path | None = N
         raise ConfigError("missing required key", file=where, key="session.rig",
                           allowed="the rig file to use, relative to the session file (e.g. rigs/sim.toml)")
     base = Path(base_dir) if base_dir is not None else (Path(file).resolve().parent if file else Path.cwd())
-    rig_path = Path(sess["rig"])
-    rig_path = (rig_path if rig_path.is_absolute() else base / rig_path).resolve()
-    if not rig_path.is_file():
+    rig_path = _path_value(sess["rig"], where, "session.rig", "a rig file path")
+    try:
+        rig_path = (rig_path if rig_path.is_absolute() else base / rig_path).resolve()
+        found = rig_path.is_file()
+    except (OSError, RuntimeError) as exc:  # a symlink loop, a path the OS refuses
+        raise ConfigError(f"rig file cannot be looked up: {getattr(exc, 'strerror', None) or exc}", file=where,
+                          key="session.rig", value=sess["rig"], allowed="an existing rig file") from None
+    if not found:
         raise ConfigError("rig file not found", file=where, key="session.rig", value=sess["rig"],
                           allowed=f"an existing rig file (looked for {rig_path})")
     seed = sess.get("seed")
@@ -230,10 +351,17 @@ def session_from_mapping(data: Mapping[str, Any], *, file: str | Path | None = N
         raise ConfigError("seed must be >= 0", file=where, key="session.seed", value=seed, allowed="an integer >= 0")
 
     points = tables.get("points", {})
-    if "x_m" in points and ("count" in points or "length_m" in points):
+    control = _control_plan(tables["control"], where) if "control" in tables else None
+    if control is not None and points:
+        raise ConfigError("a closed-loop session measures at the controller's sensor point only: leave out "
+                          "[points]", file=where, key="points", value=points,
+                          allowed="no [points] table with [control] (the point is control.sensor_x_m)")
+    if control is not None:
+        xs: tuple[float, ...] = (control.sensor_x_m,)
+    elif "x_m" in points and ("count" in points or "length_m" in points):
         raise ConfigError("give either x_m or count/length_m, not both", file=where, key="points.x_m",
                           value=points["x_m"], allowed="x_m alone, or count and length_m")
-    if "x_m" in points:
+    elif "x_m" in points:
         xs = tuple(points["x_m"])
     else:
         try:
@@ -270,19 +398,25 @@ def session_from_mapping(data: Mapping[str, Any], *, file: str | Path | None = N
         raise ConfigError(config_message(exc), file=where, key=exc.key, value=exc.value, allowed=exc.allowed) from exc
 
     name = sess.get("name") or (Path(file).stem if file else "session")
-    output_dir = Path(sess.get("output_dir", "runs"))
+    if len(name) > MAX_NAME_LENGTH or "\0" in name:
+        raise ConfigError("session name too long or with a NUL character", file=where, key="session.name",
+                          value=name, allowed=f"at most {MAX_NAME_LENGTH} characters")
+    output_dir = _path_value(sess.get("output_dir", "runs"), where, "session.output_dir", "a folder path")
+    _check_output_dir(output_dir, where, "session.output_dir")
     config = {"session": {"name": name, "description": sess.get("description", ""), "rig": str(rig_path),
                           "seed": seed, "output_dir": str(output_dir),
                           "file": str(Path(file).resolve()) if file else None},
-              "plan": plan.as_dict(), "tables": plan_tables(plan)}
+              "plan": plan.as_dict(), "tables": plan_tables(plan, control)}
+    if control is not None:
+        config["control"] = {"tests": [t.as_dict() for t in control.tests()]}
     return Session(name=name, description=sess.get("description", ""), path=Path(file).resolve() if file else None,
-                   rig_path=rig_path, seed=seed, output_dir=output_dir, plan=plan, config=config)
+                   rig_path=rig_path, seed=seed, output_dir=output_dir, plan=plan, config=config, control=control)
 
 
-def plan_tables(plan: ScanPlan) -> dict[str, dict[str, Any]]:
-    """The session-file tables that build ``plan`` (the inverse of the loader, for any plan)."""
+def plan_tables(plan: ScanPlan, control: ControlPlan | None = None) -> dict[str, dict[str, Any]]:
+    """The session-file tables that build ``plan`` (and ``control``): the inverse of the loader."""
     q, acq = plan.quality, plan.acquisition
-    return {
+    tables: dict[str, dict[str, Any]] = {
         "points": {"x_m": list(plan.x_m)},
         "tension": {"nominal_N": list(plan.tensions_N), "settle_s": plan.tension_settle_s,
                     "tolerance_N": q.tension_tolerance_N, "max_drift_N": q.max_tension_drift_N,
@@ -293,10 +427,15 @@ def plan_tables(plan: ScanPlan) -> dict[str, dict[str, Any]]:
                     "check_monitor": q.check_monitor, "coherence_quantile": q.coherence_quantile},
         "scan": {"home_stage": plan.home_stage},
     }
+    if control is not None:
+        del tables["points"]  # a closed-loop session's one point is control.sensor_x_m
+        tables["control"] = control.as_table()
+    return tables
 
 
 def make_session(plan: ScanPlan, rig: str | Path, *, name: str = "session", seed: int | None = None,
-                 output_dir: str | Path = "runs", description: str = "") -> Session:
+                 output_dir: str | Path = "runs", description: str = "",
+                 control: ControlPlan | None = None) -> Session:
     """A Session from a plan built in Python (what a session file would give; see sessions/tension_sweep.py).
 
     Parameters
@@ -306,9 +445,11 @@ def make_session(plan: ScanPlan, rig: str | Path, *, name: str = "session", seed
         Rig file (relative paths from the current directory).
     name, seed, output_dir, description
         As the ``[session]`` keys.
+    control : ControlPlan, optional
+        A closed-loop session (the ``[control]`` table); the plan's points are then its sensor point.
     """
     tables: dict[str, Any] = {"session": {"name": name, "description": description, "rig": str(Path(rig).resolve()),
-                                          "output_dir": str(output_dir)}, **plan_tables(plan)}
+                                          "output_dir": str(output_dir)}, **plan_tables(plan, control)}
     if seed is not None:
         tables["session"]["seed"] = int(seed)
     return session_from_mapping(tables, base_dir=Path.cwd())
