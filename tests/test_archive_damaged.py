@@ -94,9 +94,14 @@ def test_fit_skips_and_lists_a_damaged_point(tmp_path, capsys, monkeypatch):
 
     given = {}
 
+    def no_parameter(name):
+        raise KeyError(name)
+
     def update(f_Hz, x_m, H, **kwargs):
         given["x_m"] = np.asarray(x_m)
-        return SimpleNamespace(as_dict=lambda: {"parameters": []}, point_rms=np.zeros(len(x_m)))
+        return SimpleNamespace(as_dict=lambda: {"parameters": []}, point_rms=np.zeros(len(x_m)), excluded_points=(),
+                               points=(), drift=None, elapsed_s=0.0, parameter=no_parameter,
+                               design=kwargs["design"])
 
     monkeypatch.setattr(archive_fit, "fit_frfs", update)
     root = archive_with_points(tmp_path / "s", n=4)
