@@ -78,7 +78,10 @@ VALUES = st.one_of(SCALARS, st.lists(SCALARS, max_size=12), st.dictionaries(st.t
 
 
 def _toml_tables(path: Path) -> dict[str, Any]:
-    import tomllib
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
 
     return tomllib.loads(path.read_text(encoding="utf-8"))
 

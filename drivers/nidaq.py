@@ -269,7 +269,9 @@ class NiDaqDevice:
                     sample = ai.read(timeout=timeout_s)
                 except self._errors() as exc:
                     if getattr(exc, "error_code", None) in LATE_ERROR_CODES:
-                        stop = LoopStop("deadline", k, f"DAQmx reported a late sample clock at sample {k}: {exc}")
+                        # the code itself, since older nidaqmx leave it out of the message
+                        stop = LoopStop("deadline", k, f"DAQmx reported a late sample clock at sample {k} "
+                                                       f"(error {exc.error_code}): {exc}")
                         break
                     raise
                 values = np.asarray(sample, dtype=float).reshape(-1).tolist()  # one sample per channel

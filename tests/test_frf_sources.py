@@ -75,7 +75,8 @@ def test_csv_export_and_frf_set_writers_round_trip(archive, tmp_path):
     original = archive.frf_set("T10p50N")
     assert back.name == "T10p50N" and back.estimator == "H1" and back.unit_text == "(m/s)/V"
     np.testing.assert_array_equal(back.x_m, np.asarray(X_M))    # from points.csv beside it
-    np.testing.assert_array_equal(back.H[:, :, 1:], original.H[:, :, 1:])
+    # exact with pandas >= 2.1; pandas 2.0's round-trip parser is off by an ulp now and then
+    np.testing.assert_allclose(back.H[:, :, 1:], original.H[:, :, 1:], rtol=1e-12, atol=0)
     for writer, reader in ((write_csv_frfs, read_csv_frfs), (write_uff_frfs, lambda p: read_uff_frfs(p)[0])):
         band = original.band(1.0, 90.0)
         path = writer(tmp_path / ("again.csv" if writer is write_csv_frfs else "again.uff"), band)
