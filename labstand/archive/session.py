@@ -34,9 +34,9 @@ from labstand.archive.loopfile import (CONTROL_DIR, CONTROLLER_FILE, LoopTestRec
                                        read_controller_file, read_loop_test_file, write_controller_file,
                                        write_loop_test_file)
 from labstand.archive.pointfile import point_filename, read_point_file, read_point_frf, read_point_summary, \
-    write_point_file
+    read_selected_bursts, write_point_file
 from labstand.archive.provenance import host_info, software_versions, to_jsonable
-from labstand.archive.records import ArchivePlan, FrfData, PointRecord, utc_now
+from labstand.archive.records import ArchivePlan, BurstData, FrfData, PointRecord, utc_now
 from labstand.errors import DataFormatError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -496,10 +496,10 @@ class SessionArchive:
         if (block, index) in self._damaged:
             return None
         try:
+            cached = self._cached_summary(path)
+            if cached is not None:
+                return cached
             st = path.stat()
-            cached = self._summaries.get(path)
-            if cached is not None and cached[0] == (st.st_size, st.st_mtime_ns):
-                return cached[1]
             self._verify(block, index, path)
             summary = read_point_summary(path)
             if summary["block"] != block or summary["point_index"] != index:
@@ -785,6 +785,17 @@ class SessionArchive:
                 log.warning("skipping damaged point %d of %s: %s", index + 1, block, exc)
         return out
 
+    def _cached_summary(self, path: Path) -> dict[str, Any] | None:
+        """The root attributes read before, if the file has not changed since."""
+        cached = self._summaries.get(path)
+        if cached is None:
+            return None
+        try:
+            st = path.stat()
+        except OSError:  # the reader that follows names the file
+            return None
+        return cached[1] if cached[0] == (st.st_size, st.st_mtime_ns) else None
+
     def point_summaries(self, block: str) -> list[dict[str, Any]]:
         """Root attributes of each finished point of ``block`` (no data read), sorted by point index; a
         damaged file is skipped with a warning and listed in :meth:`damaged_points`. Kept per file while
@@ -807,7 +818,7 @@ class SessionArchive:
                 continue
             try:
                 self._verify(block, index, path)
-                attrs, frf = read_point_frf(path)
+                attrs, frf = read_point_frf(path, root_attrs=self._cached_summary(path))
             except DataFormatError as exc:
                 self._damaged[(block, index)] = DamagedPoint(block, index, path, str(exc))
                 log.warning("skipping damaged point %d of %s: %s", index + 1, block, exc)
@@ -816,6 +827,17 @@ class SessionArchive:
                 attrs["file"] = str(path)
                 pairs.append((attrs, frf))
         return pairs
+
+    def selected_bursts(self, block: str, point_indices: Sequence[int]) -> list[tuple[BurstData | None, dict[str, Any]]]:
+        """(raw bursts, quality metrics) of the selected attempt of each given point (reads no FRF)."""
+        self._check_block(block)
+        paths = self._point_paths(block)
+        missing = [i for i in point_indices if i not in paths]
+        if missing:
+            raise ArchiveError(f"{self.directory}: block {block} has no finished point {missing}")
+        for i in point_indices:
+            self._verify(block, i, paths[i])
+        return [read_selected_bursts(paths[i]) for i in point_indices]
 
     def frf_matrix(self, block: str, *, estimator: str = "H1", include_failed: bool = False) -> FrfMatrix:
         """The FRFs of a block as one matrix (reads only the FRF datasets, not the raw bursts).

@@ -20,7 +20,6 @@ modal states at the end of the record (:func:`unit_states_at_end`), which is how
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
 
 
 def hold_coefficients(lam: np.ndarray, dt_s: float, hold: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -68,6 +67,8 @@ def filter_bank(drive: np.ndarray, a: np.ndarray, real_mode: np.ndarray) -> np.n
     ``u / (1 - a_k z^-1)`` for a real one. It depends on the modes only, never on the output point, so
     one bank serves every point (and gives the modal states at the end, :func:`unit_states_at_end`).
     """
+    from scipy.signal import lfilter  # here, not at import: scipy.signal takes longer to load than a fit
+
     u = np.asarray(drive, dtype=float)
     S = np.empty((a.size, u.size))
     for k in range(a.size):

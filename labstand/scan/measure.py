@@ -17,13 +17,19 @@ limit doubles the averages (``quality.adapt_on_retry``). Status: ``ok`` (first a
 passed; the reason is the last rejection, what was changed, and for coherence the signal-to-noise ratio
 the gate would need). Instrument errors are not retried: they propagate so the session stops with the
 drive at 0 V and can be resumed.
+
+Block consistency: a point whose tension (the mean of its two readings) departs from the running
+median of the block's last :data:`RUNNING_MEDIAN_POINTS` points by more than
+``quality.max_tension_departure_N`` is rejected and re-measured. If it still departs and passes
+everything else, it is kept (its FRF is good, at its own tension) with the reason ``flagged: ...``
+and the quality metric ``tension_consistent = False``, which ``labstand fit`` reports.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -46,6 +52,11 @@ log = logging.getLogger(__name__)
 _DOWNRANGE_HEADROOM = 0.5
 #: Consider down-ranging when the velocity uses less than this fraction of the input range.
 _DOWNRANGE_BELOW = 0.1
+#: The block-consistency check compares a point with the median of this many previous points (fewer
+#: at the start of a block; none before the second point): a slip stands out, slow creep does not.
+RUNNING_MEDIAN_POINTS = 5
+#: Prefix of the reason of a point kept although it failed only the block-consistency check.
+FLAGGED = "flagged: "
 
 
 @dataclass(frozen=True)
@@ -234,9 +245,21 @@ def leakage_metrics(plan: ScanPlan, bursts: BurstSet) -> dict[str, float]:
     return {f"end_decay_{name}": end_decay(x) for name, x in channels.items()}
 
 
+def block_median_tension_N(block_tensions_N: Sequence[float]) -> float:
+    """Running median of the block's last points' tensions [N]; NaN before the second point."""
+    recent = [float(t) for t in block_tensions_N if math.isfinite(t)][-RUNNING_MEDIAN_POINTS:]
+    return float(np.median(recent)) if len(recent) >= 2 else math.nan
+
+
 def gate(plan: ScanPlan, tension_nominal_N: float, bursts: BurstSet, frf: FrfData,
-         tension_before_N: float, tension_after_N: float) -> tuple[bool, str, float, dict[str, Any]]:
-    """Apply the quality gate. Returns (passed, reason, min coherence in band, metrics)."""
+         tension_before_N: float, tension_after_N: float,
+         block_tensions_N: Sequence[float] = ()) -> tuple[bool, str, float, dict[str, Any]]:
+    """Apply the quality gate. Returns (passed, reason, min coherence in band, metrics).
+
+    ``block_tensions_N`` are the tensions of the block's points measured before this one (for the
+    block-consistency check); metrics ``tension_consistent`` and ``only_consistency_failed`` say how it
+    went.
+    """
     q = plan.quality
     min_coh = min_coherence_in_band(frf.f_Hz, frf.coherence, q.band_Hz)
     sel = (frf.f_Hz >= q.band_Hz[0]) & (frf.f_Hz <= q.band_Hz[1])
@@ -278,6 +301,14 @@ def gate(plan: ScanPlan, tension_nominal_N: float, bursts: BurstSet, frf: FrfDat
     if q.check_monitor and not bursts.monitor_ok:
         reasons.append(f"amplifier monitor disagrees with gain x input (rel. error up to "
                        f"{max(bursts.monitor_errors):.3g})")
+    median = block_median_tension_N(block_tensions_N)
+    point_tension = 0.5 * (tension_before_N + tension_after_N)
+    departure = point_tension - median if math.isfinite(median) else 0.0
+    consistent = abs(departure) <= q.max_tension_departure_N
+    if not consistent:
+        n_recent = min(len(block_tensions_N), RUNNING_MEDIAN_POINTS)
+        reasons.append(f"tension {point_tension:.3f} N departs from the block's running median {median:.3f} N "
+                       f"(last {n_recent} points) by {departure:+.3f} N, more than {q.max_tension_departure_N:g} N")
     metrics: dict[str, Any] = {
         "min_coherence": min_coh, "coherence_gate_value": gated, "coherence_quantile": q.coherence_quantile,
         "coherence_ok": coherence_ok, "band_lo_Hz": q.band_Hz[0], "band_hi_Hz": q.band_Hz[1],
@@ -285,6 +316,8 @@ def gate(plan: ScanPlan, tension_nominal_N: float, bursts: BurstSet, frf: FrfDat
         "clipped_channels": ",".join(bursts.clipped_channels), "tension_drift_N": drift,
         "monitor_ok": bursts.monitor_ok, "monitor_error_rel_max": max(bursts.monitor_errors),
         "monitor_gain_estimate": bursts.monitor_gain_estimate, **leakage,
+        "block_median_tension_N": median if math.isfinite(median) else None, "tension_departure_N": departure,
+        "tension_consistent": consistent, "only_consistency_failed": (not consistent) and len(reasons) == 1,
     }
     return not reasons, "; ".join(reasons), min_coh, metrics
 
@@ -336,12 +369,12 @@ def linearity_check(rig: Any, plan: ScanPlan, frf: FrfData, sensitivity_m_s_per_
 
 def measure_attempt(rig: Any, plan: ScanPlan, tension_nominal_N: float, command_V: np.ndarray,
                     sensitivity_m_s_per_V: float, ranging_bursts: int, averages: int | None = None,
-                    drive_scale: float = 1.0, *,
+                    drive_scale: float = 1.0, *, block_tensions_N: Sequence[float] = (),
                     on_burst: Callable[[BurstRecord], None] | None = None) -> Attempt:
     """One attempt at the current position: tension, bursts, tension, FRF, leakage, linearity, gate.
 
     ``command_V`` is the loaded drive (the plan's times ``drive_scale``); ``averages`` its bursts
-    (default the plan's). The source holds ``command_V`` again when this returns. ``on_burst``: see
+    (default the plan's); ``block_tensions_N``: see :func:`gate`. The source holds ``command_V`` again when this returns. ``on_burst``: see
     :func:`acquire_bursts`.
     """
     started = utc_now()
@@ -361,7 +394,8 @@ def measure_attempt(rig: Any, plan: ScanPlan, tension_nominal_N: float, command_
         linearity, extra = linearity_check(rig, plan, frf, sensitivity_m_s_per_V, scale)
         rig.chirp_source.load(command_V, plan.acquisition.fs_Hz)
     finished = utc_now()
-    passed, reason, min_coh, metrics = gate(plan, tension_nominal_N, bursts, frf, tension_before, tension_after)
+    passed, reason, min_coh, metrics = gate(plan, tension_nominal_N, bursts, frf, tension_before, tension_after,
+                                            block_tensions_N)
     ex = plan.excitation
     metrics.update({"drive_input_V_per_monitor_V": scale, "ranging_bursts": ranging_bursts,
                     "window": plan.acquisition.window, "averages": n_avg, "drive_scale": float(drive_scale),
@@ -454,7 +488,8 @@ def _adapt(rig: Any, plan: ScanPlan, base_command: np.ndarray, drive: Drive) -> 
 
 def measure_point(rig: Any, plan: ScanPlan, *, block: str, tension_nominal_N: float, point_index: int,
                   clock: SettleClock, command_V: np.ndarray | None = None,
-                  on_attempt: Callable[[int, Attempt], None] | None = None) -> PointRecord:
+                  on_attempt: Callable[[int, Attempt], None] | None = None,
+                  block_tensions_N: Sequence[float] = ()) -> PointRecord:
     """Measure one scan point through the whole state machine (see the module docstring).
 
     Parameters
@@ -474,6 +509,8 @@ def measure_point(rig: Any, plan: ScanPlan, *, block: str, tension_nominal_N: fl
         The drive waveform (default ``plan.drive_waveform()``); it is loaded into the source here.
     on_attempt : callable, optional
         Called with (attempt number, Attempt) after each attempt (progress display).
+    block_tensions_N : sequence of float, optional
+        Tensions of the points of this block measured before, in order [N] (block consistency).
 
     Returns
     -------
@@ -491,7 +528,8 @@ def measure_point(rig: Any, plan: ScanPlan, *, block: str, tension_nominal_N: fl
     for k in range(plan.quality.max_retries + 1):
         sensitivity, ranging = auto_range(rig, plan)
         attempt = measure_attempt(rig, plan, tension_nominal_N, drive.command_V, sensitivity, ranging,
-                                  averages=drive.averages, drive_scale=drive.scale)
+                                  averages=drive.averages, drive_scale=drive.scale,
+                                  block_tensions_N=block_tensions_N)
         attempts.append(attempt)
         if on_attempt is not None:
             on_attempt(k, attempt)
@@ -514,6 +552,12 @@ def measure_point(rig: Any, plan: ScanPlan, *, block: str, tension_nominal_N: fl
         reason = "" if status == "ok" else (f"passed at attempt {len(attempts)}{changed}; first rejection: "
                                             f"{attempts[0].reason}")
         selected = len(attempts) - 1
+    elif last.quality.get("only_consistency_failed"):
+        # good data at a tension the block did not have: kept, and said so
+        status = "ok" if len(attempts) == 1 else "retried"
+        reason = FLAGGED + last.reason + (f" (after {len(attempts)} attempts)" if len(attempts) > 1 else "")
+        selected = len(attempts) - 1
+        log.warning("point %d (x = %.4f m) %s", point_index, x_m, reason)
     else:
         status = "failed"
         reason = f"{len(attempts)} attempt(s) rejected; last: {last.reason}{changed}"

@@ -342,6 +342,10 @@ def run_session(session: Session | None = None, *, out: str | Path | None = None
                     emit.block("start", block=block, tension_N=tension, tension_reading_N=established.reading_N,
                                method=established.method, points_todo=[i + 1 for i in todo[block]])
                     command = plan.drive_waveform()
+                    # the block's point tensions so far (a resumed block starts from the archived ones)
+                    block_tensions = [0.5 * (float(a["tension_before_N"]) + float(a["tension_after_N"]))
+                                      for a in archive.point_summaries(block)] \
+                        if len(todo[block]) < plan.n_points else []
                     for index in todo[block]:
                         checkpoint()
                         stopped = control.hold(archive.record_event, before_point=index)
@@ -353,13 +357,17 @@ def run_session(session: Session | None = None, *, out: str | Path | None = None
                                                  tension_reading_N=established.reading_N, method=established.method)
                             emit.block("retensioned", block=block, tension_N=tension,
                                        tension_reading_N=established.reading_N, method=established.method)
+                            block_tensions = []  # a new tension: the block's running median starts again
                         label = f"{block} point {index + 1} (x = {plan.x_m[index] * 1e3:.1f} mm)"
                         meter.start_point(label)
                         record = measure_point(
                             rig, plan, block=block, tension_nominal_N=tension, point_index=index, clock=clock,
                             command_V=command, on_attempt=lambda k, attempt: emit.attempt(
                                 block=block, tension_nominal_N=tension, point_index=index, x_m=plan.x_m[index],
-                                attempt_index=k, attempt=attempt, max_attempts=plan.quality.max_retries + 1))
+                                attempt_index=k, attempt=attempt, max_attempts=plan.quality.max_retries + 1),
+                            block_tensions_N=block_tensions)
+                        selected = record.selected
+                        block_tensions.append(0.5 * (selected.tension_before_N + selected.tension_after_N))
                         path = archive.write_point(record)
                         measured += 1
                         meter.point_done(label, record.status, record.retries)
