@@ -15,7 +15,7 @@ import scipy.linalg as sl
 
 from labstand.fit.frf_model import FrfModel, chebyshev_interpolation, chebyshev_nodes
 from labstand.fit.lsq import least_squares_bounded
-from labstand.fit.parameters import ParameterVector
+from labstand.fit.parameters import PARAMETERS, TENSION_STEP_N, ParameterVector
 from labstand.model import StripDesign, StripModel, banded
 from labstand.model.assembly import assemble, assemble_parts
 from labstand.model.sensitivity import BandModel, ModelDerivative, mode_sensitivities, refine_modes
@@ -29,7 +29,7 @@ FREE = ("tension_N", "patch_position_m", "kv_scale", "actuator_scale")
 
 def band_model(design: StripDesign) -> BandModel:
     p = assemble_parts(design, N_EL)
-    return BandModel(mass=p.mass, damping=p.damping, stiffness=p.stiffness, actuator=p.actuator)
+    return BandModel.from_parts(p)  # with the air of the design (StripDesign: 1.2 kg/m^3)
 
 
 @pytest.fixture(scope="module")
@@ -58,19 +58,21 @@ def test_refined_modes_are_the_full_models_eigenpairs(modes):
     ref = StripModel(DESIGN, N_EL).modes(4).eigenvalues  # Newton on sparse matrices, from its own reduced model
     assert lam == pytest.approx(ref, rel=1e-10)
     for l, v in zip(lam, psi.T):
-        assert np.linalg.norm(banded.matvec(model.quadratic(l), v)) <= 1e-9 * np.linalg.norm(
+        assert np.linalg.norm(model.quadratic_matvec(l, v)) <= 1e-9 * np.linalg.norm(
             banded.matvec(model.stiffness, v))
-        assert banded.quadratic_form(v, model.slope(l), v) == pytest.approx(1.0, abs=1e-10)
+        assert v @ model.slope_matvec(l, v) == pytest.approx(1.0, abs=1e-10)
 
 
 def test_nelson_sensitivities_match_central_differences(modes):
     model, lam, psi = modes
     parts = assemble_parts(DESIGN, N_EL)
-    derivs = [ModelDerivative(stiffness=parts.tension_unit), ModelDerivative(damping=parts.kelvin_voigt),
+    # the tension's derivative includes the air's (its Reynolds numbers move with the tension), per 0.1 N
+    derivs = [PARAMETERS["tension_N"].derivative(DESIGN, parts), ModelDerivative(damping=parts.kelvin_voigt),
               ModelDerivative(mass=parts.mass_patch)]
+    assert derivs[0].air_mass_weights is not None
     dlam, dpsi = mode_sensitivities(model, lam, psi, derivs)
     h = 1e-5
-    variants = [lambda e: replace(DESIGN, tension_N=DESIGN.tension_N + e),
+    variants = [lambda e: replace(DESIGN, tension_N=DESIGN.tension_N + TENSION_STEP_N * e),
                 lambda e: replace(DESIGN, kv_damping_Pa_s=DESIGN.kv_damping_Pa_s * np.exp(e),
                                   patch=replace(DESIGN.patch, kv_damping_Pa_s=DESIGN.patch.kv_damping_Pa_s * np.exp(e))),
                 lambda e: replace(DESIGN, patch=replace(DESIGN.patch, mass_scale=np.exp(e)))]

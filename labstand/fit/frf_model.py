@@ -23,6 +23,16 @@ How, for displacement per PZT volt ``G_i(s)`` at point i (the FRF is ``gain * s^
   and the remainder with their first-order one. For |delta| = 2 % of T the FRF error is ~1e-4 of a
   resonance peak, far below the noise; the cost does not grow with the number of tensions.
 
+- **air** (the design's ``air_density_kg_m3``, 1.2 by default, as in the model and the simulated
+  truth): the same operator as :class:`~labstand.model.StripModel` (:func:`labstand.model.assembly.air_operator`,
+  added mass and damping per sine wavenumber from :mod:`labstand.model.air`), a rank-24 update of the
+  band matrices that every band LU here solves through the Woodbury identity
+  (:class:`~labstand.model.sensitivity.QuadraticLU`). It depends on no fitted parameter but the
+  tension (its Reynolds numbers are the bare strip's wave frequencies'): its first tension derivative
+  enters ``tension_N``'s Jacobian, its second the eigenvalues' series in a point's own tension, and the
+  extreme offsets get the air at their own tension. The patch position's numerical derivative moves
+  the air's projection with the mesh. In a vacuum (density 0) none of this is there.
+
 Derivatives use, at a point's own tension, the block tension's eigenvalue and residue derivatives
 (only ``lam_T`` is carried to second order), so the Jacobian of an offset point is right to
 O(delta/T); without offsets it is exact.
@@ -31,13 +41,14 @@ O(delta/T); without offsets it is exact.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from labstand.fit.parameters import ParameterVector
+from labstand.fit.parameters import tension_derivative as model_tension_derivative
 from labstand.model import banded
-from labstand.model.assembly import StripParts, assemble_parts, basis_values
+from labstand.model.assembly import StripParts, air_operator, assemble_parts, basis_values
 from labstand.model.sensitivity import (BandModel, ModelDerivative, direct_frf, mode_sensitivities,
                                         refine_modes)
 from labstand.model.strip import StripModel
@@ -59,7 +70,7 @@ MIN_TRACKING_MAC = 0.9
 
 
 def _band_model(parts: StripParts) -> BandModel:
-    return BandModel(mass=parts.mass, damping=parts.damping, stiffness=parts.stiffness, actuator=parts.actuator)
+    return BandModel.from_parts(parts)
 
 
 def chebyshev_interpolation(nodes: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -198,12 +209,18 @@ class FrfModel:
             th = theta.copy()
             th[k] = value
             parts = assemble_parts(self.vec.design(th), self.n_elements)
-            sides.append((parts, basis_values(parts.mesh, self.x)))
+            sides.append((_band_model(parts), basis_values(parts.mesh, self.x)))
         (pu, bu), (pd, bd) = sides
         width = up - down
+        air = {}
+        if pu.air_projection is not None:
+            # the air's projection on the basis moves with the mesh; its weights with the design
+            air = dict(air_projection=(pu.air_projection - pd.air_projection) / width,
+                       air_mass_weights=(pu.air_mass_weights - pd.air_mass_weights) / width,
+                       air_damping_weights=(pu.air_damping_weights - pd.air_damping_weights) / width)
         return ModelDerivative(mass=(pu.mass - pd.mass) / width, damping=(pu.damping - pd.damping) / width,
                                stiffness=(pu.stiffness - pd.stiffness) / width,
-                               actuator=(pu.actuator - pd.actuator) / width, basis=(bu - bd) / width)
+                               actuator=(pu.actuator - pd.actuator) / width, basis=(bu - bd) / width, **air)
 
     # -- evaluation ---------------------------------------------------------------------------
     def evaluate(self, theta, tension_offsets_N=None, *, jacobian: bool = True,
@@ -228,7 +245,8 @@ class FrfModel:
         n_free = theta.size
         derivs = self._derivatives(design, parts, theta) if jacobian else []
         if want_T:
-            derivs = derivs + [ModelDerivative(stiffness=parts.tension_unit)]
+            per_N = model_tension_derivative(design, parts)
+            derivs = derivs + [per_N]
         lam, psi = self._follow_modes(design, model, theta)
         dlam, dpsi = mode_sensitivities(model, lam, psi, derivs)
         self._modes, self._last_theta = (lam, psi), theta.copy()
@@ -267,12 +285,18 @@ class FrfModel:
         if want_T:
             iT = n_dir - 1
             dlam_T, dr_T = dlam[:, iT], dr[:, :, iT]
-            lam_TT = -2.0 * np.sum(dpsi[:, :, iT] * banded.matvec(parts.tension_unit, psi), axis=0)
+            # lam_TT = -2 psi_T^T T_T psi - lam_T psi^T T_T' psi - psi^T T_TT psi (T_T = lam^2 M_T + lam C_T
+            # + K_T; T_TT is the air's alone, K being linear in T)
+            second = model_tension_derivative(design, parts, order=2)
+            lam_TT = np.array([
+                -2.0 * (dpsi[:, k, iT] @ model.derivative_matvec(per_N, l * l, l, 1.0, psi[:, k]))
+                - dlam_T[k] * (psi[:, k] @ model.derivative_matvec(per_N, 2.0 * l, 1.0, 0.0, psi[:, k]))
+                - (psi[:, k] @ model.derivative_matvec(second, l * l, l, 0.0, psi[:, k])) for k, l in enumerate(lam)])
 
             def lam_series(d: float) -> np.ndarray:
                 return lam + dlam_T * d + 0.5 * lam_TT * d * d
 
-            lam_i, r_i, R_i = self._exact_at_extremes(model, parts, basis, psi, dpsi[:, :, iT], lam_series, r,
+            lam_i, r_i, R_i = self._exact_at_extremes(design, model, parts, basis, psi, dpsi[:, :, iT], lam_series, r,
                                                       dr_T, R, dR[:, iT, :], delta)
             R_lines = R_i @ self._P.T
         else:
@@ -307,7 +331,7 @@ class FrfModel:
         return ModelFrf(H=H, jacobian=J, tension_derivative=dT, eigenvalues=lam,
                         eigenvalue_jacobian=dlam[:, :n_free] if jacobian else np.zeros((lam.size, 0), complex))
 
-    def _exact_at_extremes(self, model: BandModel, parts: StripParts, basis: np.ndarray, psi: np.ndarray,
+    def _exact_at_extremes(self, design, model: BandModel, parts: StripParts, basis: np.ndarray, psi: np.ndarray,
                            dpsi_T: np.ndarray, lam_series, r: np.ndarray, dr_T: np.ndarray,
                            R: np.ndarray, dR_T: np.ndarray,
                            delta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -335,8 +359,10 @@ class FrfModel:
             return lam_i, r_i, R_i
         lam_miss, r_miss, R_miss = [], [], []
         for d in levels:
-            shifted = BandModel(mass=model.mass, damping=model.damping,
-                                stiffness=model.stiffness + d * parts.tension_unit, actuator=model.actuator)
+            # the air's tension dependence is not linear (c ~ T^1/4: 5e-5 off at 2.4 % by the first-order shift)
+            design_d = design.with_tension(parts.tension_N + d)
+            shifted = _band_model(replace(parts, tension_N=design_d.tension_N,
+                                          air_operator=air_operator(design_d, parts.mesh)))
             lam_d, psi_d, _ = refine_modes(shifted, lam_series(d), psi + d * dpsi_T)
             r_d = (basis @ psi_d) * (psi_d.T @ model.actuator)
             lam_miss.append(lam_d - lam_series(d))

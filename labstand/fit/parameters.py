@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 
 from labstand.errors import ConfigError
-from labstand.model.assembly import StripParts
+from labstand.model.assembly import StripParts, air_tension_derivative
 from labstand.model.design import StripDesign
 from labstand.model.sensitivity import ModelDerivative
 
@@ -90,10 +90,25 @@ class Parameter:
 TENSION_STEP_N = 0.1
 
 
+def tension_derivative(design: StripDesign, parts: StripParts, step_N: float = 1.0, order: int = 1) -> ModelDerivative:
+    """The model's derivative per ``step_N`` of tension (``order`` 2: the second per step_N^2): the
+    tension stiffness, and the air's weak dependence on the tension (its Reynolds numbers are the bare
+    strip's wave frequencies'). The stiffness is linear in T, so its second derivative is zero."""
+    air = air_tension_derivative(design, parts.mesh, order)
+    stiffness = step_N * parts.tension_unit if order == 1 else None
+    if air is None:
+        return ModelDerivative(stiffness=stiffness)
+    step_N = step_N ** order
+    dm, dc, dwm, dwc = air
+    return ModelDerivative(stiffness=stiffness, mass=(step_N * dm) * parts.air,
+                           damping=(step_N * dc) * parts.air, air_mass_weights=step_N * dwm,
+                           air_damping_weights=step_N * dwc)
+
+
 PARAMETERS: dict[str, Parameter] = {p.name: p for p in (
     Parameter("tension_N", "N", False, TENSION_STEP_N, (0.5, 60.0), True,
               lambda d: d.tension_N, lambda d, v: d.with_tension(v), "strip tension", span=1.0,
-              derivative=lambda d, p: ModelDerivative(stiffness=TENSION_STEP_N * p.tension_unit)),
+              derivative=lambda d, p: tension_derivative(d, p, TENSION_STEP_N)),
     Parameter("patch_position_m", "m", False, 1e-3, (0.0, 0.18), True,
               _patch_get("leading_edge_m"), _patch_set("leading_edge_m"),
               "distance of the patch's leading edge from the left grip", span=2e-3),

@@ -119,6 +119,31 @@ def air_operator(design: StripDesign, mesh: Mesh, n_terms: int = AIR_SINE_TERMS)
                        damping_local_Ns_m2=float(load.damping_Ns_m2[-1]), length_m=L)
 
 
+#: Relative tension step of the air's tension derivatives (central differences of :func:`air_operator`).
+_AIR_TENSION_STEP = 1e-3
+
+
+def air_tension_derivative(design: StripDesign, mesh: Mesh, order: int = 1
+                           ) -> tuple[float, float, np.ndarray, np.ndarray] | None:
+    """d/dT (``order`` 1) or d^2/dT^2 (2) of the air's (m_inf, c_inf, mass weights, damping weights) [per N, N^2].
+
+    None in a vacuum. The air's Reynolds numbers are taken at the bare strip's wave frequencies, which
+    move with the tension (weakly: the viscous part is ~6 % of the load, c ~ T^1/4). Central differences
+    of the 24-term load at 0.1 % of the tension: truncation ~1e-6 relative, rounding below it.
+    """
+    if design.air_density_kg_m3 == 0.0:
+        return None
+    h = _AIR_TENSION_STEP * design.tension_N
+    up = air_operator(design.with_tension(design.tension_N + h), mesh)
+    down = air_operator(design.with_tension(design.tension_N - h), mesh)
+    values = [(a.mass_local_kg_m, a.damping_local_Ns_m2, a.mass_weights, a.damping_weights) for a in (up, down)]
+    if order == 1:
+        return tuple((u - d) / (2 * h) for u, d in zip(*values))
+    mid = air_operator(design, mesh)
+    centre = (mid.mass_local_kg_m, mid.damping_local_Ns_m2, mid.mass_weights, mid.damping_weights)
+    return tuple((u - 2 * c + d) / (h * h) for u, c, d in zip(values[0], centre, values[1]))
+
+
 @dataclass(frozen=True)
 class StripMatrices:
     """Assembled matrices on the pinned-pinned basis (n_dof = n_elements + 1).

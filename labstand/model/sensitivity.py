@@ -22,6 +22,14 @@ of the basis at the measurement points):
 Eigenpairs are followed from one design to the next by Newton's method on the bordered system (the
 previous eigenpair as start), so no eigen-decomposition of the full matrices is needed once a fit
 runs: :func:`refine_modes`.
+
+**Air.** The surrounding air adds ``G^T diag(w_m) G`` to M and ``G^T diag(w_c) G`` to C
+(:class:`labstand.model.assembly.AirOperator`: G projects on the strip's first sine functions, rank
+~24), which fills the band. Every solve with ``T(lam)`` (or with Nelson's reduced matrix) is then the
+band LU plus the Woodbury identity, ``(A + G^T E G)^-1 r = y - Y (I + E G Y)^-1 E G y`` with
+``y = A^-1 r``, ``Y = A^-1 G^T`` (:class:`QuadraticLU`), and every product with M, C, T adds the low-rank
+part; a variable may move the weights (the air's tension dependence) or G itself (a moving mesh), which
+:class:`ModelDerivative` carries as ``air_mass_weights``, ``air_damping_weights``, ``air_projection``.
 """
 
 from __future__ import annotations
@@ -44,6 +52,8 @@ class ModelDerivative:
     actuator : (n,) db
     basis : (n_points, n) derivative of the basis at the measurement points (only when the mesh
         moves with the variable, as it does with the patch position)
+    air_mass_weights, air_damping_weights : (r,) derivatives of the air's weights w_m, w_c
+    air_projection : (r, n) derivative of the air's projection G (a moving mesh)
     """
 
     mass: np.ndarray | None = None
@@ -51,44 +61,162 @@ class ModelDerivative:
     stiffness: np.ndarray | None = None
     actuator: np.ndarray | None = None
     basis: np.ndarray | None = None
+    air_mass_weights: np.ndarray | None = None
+    air_damping_weights: np.ndarray | None = None
+    air_projection: np.ndarray | None = None
+
+    @property
+    def moves_air(self) -> bool:
+        return (self.air_mass_weights is not None or self.air_damping_weights is not None
+                or self.air_projection is not None)
 
     @property
     def moves_modes(self) -> bool:
-        return self.mass is not None or self.damping is not None or self.stiffness is not None
+        return self.mass is not None or self.damping is not None or self.stiffness is not None or self.moves_air
+
+
+class QuadraticLU:
+    """Solves with ``A + G^T diag(e) G`` (A in band storage; no G: A alone), by the Woodbury identity."""
+
+    def __init__(self, band: np.ndarray, projection: np.ndarray | None = None,
+                 weights: np.ndarray | None = None) -> None:
+        self._lu = banded.BandLU(band)
+        self._G = projection
+        if projection is not None:
+            self._e = np.asarray(weights)
+            self._Y = self._lu.solve(projection.T.astype(complex))                  # A^-1 G^T, (n, r)
+            self._capacitance = np.eye(projection.shape[0]) + self._e[:, None] * (projection @ self._Y)
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        y = self._lu.solve(rhs)
+        if self._G is None:
+            return y
+        z = np.linalg.solve(self._capacitance, self._e.reshape((-1,) + (1,) * (y.ndim - 1)) * (self._G @ y))
+        return y - self._Y @ z
 
 
 @dataclass(frozen=True)
 class BandModel:
-    """M, C, K in band storage and the actuator vector: what the solvers here need."""
+    """M, C, K in band storage and the actuator vector: what the solvers here need.
+
+    With air (``air_projection`` G, (r, n), and weights ``air_mass_weights``, ``air_damping_weights``),
+    M and C are the band matrices plus ``G^T diag(w) G`` (see the module docstring).
+    """
 
     mass: np.ndarray
     damping: np.ndarray
     stiffness: np.ndarray
     actuator: np.ndarray
+    air_projection: np.ndarray | None = None
+    air_mass_weights: np.ndarray | None = None
+    air_damping_weights: np.ndarray | None = None
+
+    @classmethod
+    def from_parts(cls, parts) -> "BandModel":
+        """The model of :class:`~labstand.model.assembly.StripParts`, with its air if it has any."""
+        air = parts.air_operator
+        if air is None:
+            return cls(mass=parts.mass, damping=parts.damping, stiffness=parts.stiffness, actuator=parts.actuator)
+        return cls(mass=parts.mass + air.mass_local_kg_m * parts.air,
+                   damping=parts.damping + air.damping_local_Ns_m2 * parts.air, stiffness=parts.stiffness,
+                   actuator=parts.actuator, air_projection=air.sine_projection,
+                   air_mass_weights=air.mass_weights, air_damping_weights=air.damping_weights)
 
     @property
     def n_dof(self) -> int:
         return self.actuator.size
 
     def quadratic(self, lam: complex) -> np.ndarray:
-        """Band storage of T(lam) = lam^2 M + lam C + K."""
+        """Band storage of the band part of T(lam) = lam^2 M + lam C + K."""
         return (lam * lam) * self.mass + lam * self.damping + self.stiffness
 
     def slope(self, lam: complex) -> np.ndarray:
-        """Band storage of dT/dlam = 2 lam M + C."""
+        """Band storage of the band part of dT/dlam = 2 lam M + C."""
         return (2.0 * lam) * self.mass + self.damping
 
+    def _air_weights(self, a_mass, a_damping):
+        return a_mass * self.air_mass_weights + a_damping * self.air_damping_weights
 
-def _combine(der: ModelDerivative, lam: complex, n: int, u: int) -> np.ndarray:
-    """Band storage of T_p(lam) = lam^2 M_p + lam C_p + K_p."""
-    out = np.zeros((2 * u + 1, n), dtype=complex)
-    if der.mass is not None:
-        out += (lam * lam) * der.mass
-    if der.damping is not None:
-        out += lam * der.damping
-    if der.stiffness is not None:
-        out += der.stiffness
-    return out
+    def _air_apply(self, a_mass, a_damping, x: np.ndarray) -> np.ndarray:
+        G = self.air_projection
+        return G.T @ (self._air_weights(a_mass, a_damping).reshape((-1,) + (1,) * (x.ndim - 1)) * (G @ x))
+
+    def quadratic_matvec(self, lam: complex, x: np.ndarray) -> np.ndarray:
+        """T(lam) x, air included."""
+        out = banded.matvec(self.quadratic(lam), x)
+        return out if self.air_projection is None else out + self._air_apply(lam * lam, lam, x)
+
+    def slope_matvec(self, lam: complex, x: np.ndarray) -> np.ndarray:
+        """T'(lam) x = (2 lam M + C) x, air included."""
+        out = banded.matvec(self.slope(lam), x)
+        return out if self.air_projection is None else out + self._air_apply(2.0 * lam, 1.0, x)
+
+    def mass_matvec(self, x: np.ndarray) -> np.ndarray:
+        """M x, air included."""
+        out = banded.matvec(self.mass, x)
+        return out if self.air_projection is None else out + self._air_apply(1.0, 0.0, x)
+
+    def factor(self, lam: complex, delete: int | None = None) -> QuadraticLU:
+        """The LU of T(lam); ``delete``: with row and column ``delete`` replaced by the unit's (Nelson)."""
+        T = self.quadratic(lam)
+        G = self.air_projection
+        if delete is not None:
+            n, u = self.n_dof, (T.shape[0] - 1) // 2
+            q = int(delete)
+            T = T.copy()
+            # A[q, j] = T[u + q - j, j], A[i, q] = T[u + i - q, q]
+            j = np.arange(max(0, q - u), min(n, q + u + 1))
+            T[u + q - j, j] = 0.0
+            T[:, q] = 0.0
+            T[u, q] = 1.0
+            if G is not None:
+                G = G.copy()
+                G[:, q] = 0.0
+        if G is None:
+            return QuadraticLU(T)
+        return QuadraticLU(T, G, self._air_weights(lam * lam, lam))
+
+    def shifted(self, der: "ModelDerivative", step: float) -> "BandModel":
+        """The model moved ``step`` along a derivative (first order; exact for a variable it is linear in)."""
+        def add(a, b):
+            return a if b is None else a + step * b
+        return BandModel(mass=add(self.mass, der.mass), damping=add(self.damping, der.damping),
+                         stiffness=add(self.stiffness, der.stiffness), actuator=add(self.actuator, der.actuator),
+                         air_projection=None if self.air_projection is None else add(self.air_projection,
+                                                                                      der.air_projection),
+                         air_mass_weights=None if self.air_projection is None else add(self.air_mass_weights,
+                                                                                        der.air_mass_weights),
+                         air_damping_weights=None if self.air_projection is None else add(
+                             self.air_damping_weights, der.air_damping_weights))
+
+    def derivative_matvec(self, der: "ModelDerivative", a_mass, a_damping, a_stiffness, x: np.ndarray) -> np.ndarray:
+        """(a_mass M_p + a_damping C_p + a_stiffness K_p) x for a variable's derivative, air included."""
+        n, u = self.n_dof, (self.mass.shape[0] - 1) // 2
+        band = np.zeros((2 * u + 1, n), dtype=complex)
+        if der.mass is not None:
+            band += a_mass * der.mass
+        if der.damping is not None:
+            band += a_damping * der.damping
+        if der.stiffness is not None and a_stiffness != 0:
+            band += a_stiffness * der.stiffness
+        out = banded.matvec(band, x)
+        if self.air_projection is None or not der.moves_air:
+            return out
+        shape = (-1,) + (1,) * (x.ndim - 1)
+        G = self.air_projection
+        Gx = G @ x
+        if der.air_mass_weights is not None or der.air_damping_weights is not None:
+            dw = np.zeros(G.shape[0], complex)
+            if der.air_mass_weights is not None:
+                dw = dw + a_mass * der.air_mass_weights
+            if der.air_damping_weights is not None:
+                dw = dw + a_damping * der.air_damping_weights
+            out = out + G.T @ (dw.reshape(shape) * Gx)
+        if der.air_projection is not None:
+            w = self._air_weights(a_mass, a_damping).reshape(shape)
+            dG = der.air_projection
+            out = out + dG.T @ (w * Gx) + G.T @ (w * (dG @ x))
+        return out
 
 
 def normalise(model: BandModel, lam: np.ndarray, psi: np.ndarray, reference: np.ndarray | None = None) -> np.ndarray:
@@ -99,7 +227,7 @@ def normalise(model: BandModel, lam: np.ndarray, psi: np.ndarray, reference: np.
     """
     out = np.empty_like(psi, dtype=complex)
     for k, (l, v) in enumerate(zip(lam, psi.T)):
-        scale = np.sqrt(banded.quadratic_form(v, model.slope(l), v))
+        scale = np.sqrt(v @ model.slope_matvec(l, v))
         w = v / scale
         if reference is not None and np.real(np.vdot(reference[:, k], w)) < 0:
             w = -w
@@ -133,7 +261,7 @@ def refine_modes(model: BandModel, lam0: np.ndarray, psi0: np.ndarray, *, tol: f
         done = False
         for _ in range(max_iterations):
             try:
-                y = banded.BandLU(model.quadratic(l)).solve(banded.matvec(model.slope(l), v))
+                y = model.factor(l).solve(model.slope_matvec(l, v))
             except np.linalg.LinAlgError:
                 done = True  # an exact eigenvalue: v is its vector
                 break
@@ -164,7 +292,7 @@ def mode_sensitivities(model: BandModel, lam: np.ndarray, psi: np.ndarray,
     dlam : (k, n_var) complex
     dpsi : (n, k, n_var) complex
     """
-    n, u = model.n_dof, (model.mass.shape[0] - 1) // 2
+    n = model.n_dof
     n_var = len(derivatives)
     dlam = np.zeros((lam.size, n_var), complex)
     dpsi = np.zeros((n, lam.size, n_var), complex)
@@ -172,31 +300,20 @@ def mode_sensitivities(model: BandModel, lam: np.ndarray, psi: np.ndarray,
     if not moving:
         return dlam, dpsi
     for k, (l, v) in enumerate(zip(lam, psi.T)):
-        D = model.slope(l)
-        Dv = banded.matvec(D, v)
+        Dv = model.slope_matvec(l, v)
         rhs = np.zeros((n, len(moving)), complex)
         for col, i in enumerate(moving):
-            der = derivatives[i]
-            Tp_v = banded.matvec(_combine(der, l, n, u), v)
+            Tp_v = model.derivative_matvec(derivatives[i], l * l, l, 1.0, v)
             dlam[k, i] = -(v @ Tp_v)
             rhs[:, col] = -(Tp_v + dlam[k, i] * Dv)
         q = int(np.argmax(np.abs(v)))
-        T = model.quadratic(l).copy()
-        # delete row and column q (keep the band): A[q, j] = T[u + q - j, j], A[i, q] = T[u + i - q, q]
-        j = np.arange(max(0, q - u), min(n, q + u + 1))
-        T[u + q - j, j] = 0.0
-        T[:, q] = 0.0
-        T[u, q] = 1.0
         rhs[q] = 0.0
-        w = banded.BandLU(T).solve(rhs)
+        w = model.factor(l, delete=q).solve(rhs)
+        Mv = model.mass_matvec(v)
         for col, i in enumerate(moving):
-            der = derivatives[i]
-            Dp = 2.0 * dlam[k, i] * model.mass
-            if der.mass is not None:
-                Dp = Dp + (2.0 * l) * der.mass
-            if der.damping is not None:
-                Dp = Dp + der.damping
-            c = -(w[:, col] @ Dv) - 0.5 * banded.quadratic_form(v, Dp, v)
+            # v^T D_p v, D_p = 2 lam_p M + 2 lam M_p + C_p
+            vDpv = 2.0 * dlam[k, i] * (v @ Mv) + v @ model.derivative_matvec(derivatives[i], 2.0 * l, 1.0, 0.0, v)
+            c = -(w[:, col] @ Dv) - 0.5 * vDpv
             dpsi[:, k, i] = w[:, col] + c * v
     return dlam, dpsi
 
@@ -219,7 +336,7 @@ def direct_frf(model: BandModel, basis: np.ndarray, s: np.ndarray,
     """
     n_var = len(derivatives)
     b = model.actuator.astype(complex)
-    factors = [banded.BandLU(model.quadratic(sj)) for sj in s]
+    factors = [model.factor(sj) for sj in s]
     X = np.stack([lu.solve(b) for lu in factors], axis=1)              # (n, n_s) displacements
     G = basis @ X
     dG = np.zeros((basis.shape[0], s.size, n_var), complex)
@@ -236,6 +353,11 @@ def direct_frf(model: BandModel, basis: np.ndarray, s: np.ndarray,
             rhs[:, :, i] -= banded.matvec(der.damping, X) * s[None, :]
         if der.mass is not None:
             rhs[:, :, i] -= banded.matvec(der.mass, X) * (s * s)[None, :]
+        if der.moves_air and model.air_projection is not None:
+            for j, sj in enumerate(s):
+                rhs[:, j, i] -= model.derivative_matvec(
+                    ModelDerivative(air_mass_weights=der.air_mass_weights, air_damping_weights=der.air_damping_weights,
+                                    air_projection=der.air_projection), sj * sj, sj, 0.0, X[:, j])
     for j, lu in enumerate(factors):
         dG[:, j, :] = basis @ lu.solve(rhs[:, j, :])
     for i, der in enumerate(derivatives):
