@@ -5,7 +5,7 @@ Truth: 9.4 N (the session asks for 9.6 N and the simulated tensioner sets it by 
 reads 0.2 N high), patch leading edge 18 mm, both Kelvin-Voigt coefficients doubled, 5 % more actuator.
 The day: the Kapton creeps 0.11 N (time constant 5 min), a grip slips 0.25 N for good at the 6th move,
 and the vibrometer is driven into over-range at the 3rd. The fit starts from the nominal model
-(StripDesign defaults: 16 mm, 4e3 / 3e5 Pa s) at the nominal 9.6 N, with no load-cell prior (the prior
+(StripDesign defaults: 16 mm, 1.13e3 / 4.2e4 Pa s, air 1.2 kg/m^3) at the nominal 9.6 N, with no load-cell prior (the prior
 is exactly what is wrong here). The truth it is judged against is the simulated world's own, burst by
 burst (tests/fit_cases.py), so changes to how the world runs move the numbers, not the verdict.
 
@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fit_cases import SimCase, run_case
+from fit_cases import NOMINAL_PATCH_KV_PA_S, SimCase, run_case
 from labstand.archive import SessionArchive
 from labstand.fit import fit_archive
 from labstand.model import StripModel
@@ -83,8 +83,12 @@ def test_the_bare_strips_damping_is_reported_as_not_identifiable(day):
     strip = r.parameter("kv_strip_Pa_s")
     assert not strip.identifiable and not strip.at_bound and "not identifiable" in strip.note
     patch = r.parameter("kv_patch_Pa_s")
-    assert patch.value == pytest.approx(CASE.kv_factor * 3e5, rel=0.02)
-    assert patch.std_model_form > patch.std  # the held strip term's span is in the patch's error bar
+    assert patch.value == pytest.approx(CASE.kv_factor * NOMINAL_PATCH_KV_PA_S, rel=0.02)
+    # the held strip term's span is carried into the patch's model-form error bar, but in air it adds little:
+    # the air, not the bare strip's Kelvin-Voigt term, damps the low modes (x2 on it moves their damping by
+    # < 0.2 %), so the model-form std stays of the order of the white-noise one (0.6x here: the periodic
+    # records' residual is nearly white)
+    assert np.isfinite(patch.std_model_form) and 0.3 * patch.std < patch.std_model_form < 3 * patch.std
 
 
 def test_measured_and_model_levels_agree_through_the_drive_reference(day, fit):

@@ -255,7 +255,9 @@ def test_a_slipped_point_is_down_weighted_and_can_be_left_out(creeping_block):
     robust = _fit(H, coh)  # huber
     assert robust.downweighted_points == (8,)  # row 7, 1-based
     p8 = [p for p in robust.points if p.number == 8][0]
-    assert p8.weight < 0.5 and p8.rms > 3 * np.median(robust.point_rms)
+    # Huber's weight is 3 x median / rms: in air (wider peaks than the old Kelvin-Voigt-only strip) the
+    # 0.3 N slip leaves point 8 at ~5x the median point's residual, weight ~0.6
+    assert p8.weight < 0.65 and p8.rms > 4.5 * np.median(robust.point_rms)
     assert not any(p.downweighted for p in linear.points)
     excluded = _fit(H, coh, exclude_points=[8])
     assert excluded.excluded_points == (8,) and 8 not in [p.number for p in excluded.points]

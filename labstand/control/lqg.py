@@ -67,6 +67,29 @@ class KalmanDesign:
     estimator_eigenvalues: np.ndarray
 
 
+def _care_by_eigenvectors(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
+                          tol: float = 1e-8) -> np.ndarray | None:
+    """A'X + XA - XB R^-1 B'X + Q = 0 from the stable eigenvectors of the Hamiltonian (Potter's method),
+    or None when they do not give a stabilising solution with a small residual."""
+    n = A.shape[0]
+    H = np.block([[A, -B @ np.linalg.solve(R, B.T)], [-Q, -A.T]])
+    w, V = np.linalg.eig(H)
+    stable = w.real < 0
+    if int(stable.sum()) != n:
+        return None
+    U1, U2 = V[:n, stable], V[n:, stable]
+    try:
+        X = np.real(U2 @ np.linalg.inv(U1))
+    except np.linalg.LinAlgError:
+        return None
+    X = 0.5 * (X + X.T)
+    residual = A.T @ X + X @ A - X @ B @ np.linalg.solve(R, B.T) @ X + Q
+    scale = np.linalg.norm(A.T @ X) + np.linalg.norm(Q) + 1e-300
+    ok = np.linalg.norm(residual) <= tol * scale and np.all(
+        np.linalg.eigvals(A - B @ np.linalg.solve(R, B.T) @ X).real < 0)
+    return X if ok else None
+
+
 def design_kalman(model: StripModel, design: LqrDesign, sensor_x_m: float, *,
                   process_noise: float = DEFAULT_PROCESS_NOISE,
                   measurement_noise: float = DEFAULT_MEASUREMENT_NOISE) -> KalmanDesign:
@@ -87,12 +110,16 @@ def design_kalman(model: StripModel, design: LqrDesign, sensor_x_m: float, *,
     A_e = design.A * T[:, None] / T[None, :]
     C_e = C / T[None, :]
     G_e = G * T[:, None]
+    Q_e, R_e = process_noise * (G_e @ G_e.T), np.array([[measurement_noise]])
     try:
-        S_e = sl.solve_continuous_are(A_e.T, C_e.T, process_noise * (G_e @ G_e.T),
-                                      np.array([[measurement_noise]]))
+        S_e = sl.solve_continuous_are(A_e.T, C_e.T, Q_e, R_e)
     except (np.linalg.LinAlgError, ValueError) as exc:
-        raise DesignError(f"Kalman CARE failed for the sensor at {sensor_x_m} m: {exc}",
-                          key="sensor_x_m", value=sensor_x_m) from exc
+        # scipy's Schur reordering can fail on the nearly imaginary pairs of a strip in air (rounding
+        # decides: 1e-13 changes of A flip it); the Hamiltonian's stable eigenvectors give the same S
+        S_e = _care_by_eigenvectors(A_e.T, C_e.T, Q_e, R_e)
+        if S_e is None:
+            raise DesignError(f"Kalman CARE failed for the sensor at {sensor_x_m} m: {exc}",
+                              key="sensor_x_m", value=sensor_x_m) from exc
     S = S_e / T[:, None] / T[None, :]
     S = 0.5 * (S + S.T)
     gain = S @ C.T / measurement_noise

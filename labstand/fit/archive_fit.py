@@ -158,13 +158,14 @@ def _burst_spectra(archive: SessionArchive, block: str, frf_set: FrfSet, estimat
                    kept: np.ndarray) -> BurstSpectra | None:
     """Per-burst spectra of the kept points, if their archived FRFs are the plain H1/H2 of the raw bursts."""
     from labstand.signals.frf import record_spectra  # only the bootstrap over bursts needs the FFTs
+    from labstand.signals.periodic import kept_periods
 
     reference = str(frf_set.metadata.get("reference"))
     indices = [int(i) for i, k in zip(frf_set.metadata["point_indices"], kept) if k]
     archived_rows = frf_set.H[kept, 0]
     rows = []
     for (bursts, quality), index, archived in zip(archive.selected_bursts(block, indices), indices, archived_rows):
-        if bursts is None or bursts.n_bursts < 2:
+        if bursts is None:
             return None
         if reference == "amplifier_input_V":
             drive = bursts.drive_monitor_V * float(quality.get("drive_input_V_per_monitor_V", 1.0))
@@ -172,7 +173,15 @@ def _burst_spectra(archive: SessionArchive, block: str, frf_set: FrfSet, estimat
             drive = bursts.drive_monitor_V
         else:
             drive = bursts.drive_command_V
-        spec = record_spectra(drive, bursts.velocity_m_s, bursts.fs_Hz, window=window)
+        velocity = bursts.velocity_m_s
+        if quality.get("period_samples"):
+            # a periodic excitation: the FRF averaged every kept period of every burst, so do the records here
+            N, first, count = (int(quality[k]) for k in ("period_samples", "transient_periods", "periods"))
+            drive = kept_periods(drive, N, first, count).reshape(-1, N)
+            velocity = kept_periods(velocity, N, first, count).reshape(-1, N)
+        if drive.shape[0] < 2:
+            return None
+        spec = record_spectra(drive, velocity, bursts.fs_Hz, window=window)
         if spec.f_Hz.shape != frf_set.f_Hz.shape or not np.allclose(spec.f_Hz, frf_set.f_Hz):
             return None
         S_fx, S_xx = spec.S_fx[:, 0], spec.S_xx[:, 0]
@@ -183,7 +192,7 @@ def _burst_spectra(archive: SessionArchive, block: str, frf_set: FrfSet, estimat
             log.info("%s: the FRF of point %d is not the plain %s of its bursts (median mismatch %.2g); "
                      "the bootstrap resamples points only", archive.directory, index + 1, estimator, mismatch)
             return None
-        rows.append((S_fx, spec.S_ff if estimator == "H1" else S_xx, bursts.n_bursts))
+        rows.append((S_fx, spec.S_ff if estimator == "H1" else S_xx, drive.shape[0]))
     n_max = max(r[2] for r in rows)
     n_f = rows[0][0].shape[1]
     S_num = np.zeros((len(rows), n_max, n_f), complex)
