@@ -97,3 +97,34 @@ def remove_stale_tmp(directory: Path) -> list[Path]:
         for parent in {p.parent for p in removed}:
             fsync_dir(parent)
     return removed
+
+
+class LockHeldError(OSError):
+    """Another process holds the lock."""
+
+
+class ExclusiveLock:
+    """An exclusive advisory lock on the file ``path`` (created if missing); the OS drops it when the
+    process dies, so a kill never leaves a stale lock. Raises :class:`LockHeldError` when it is held."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._fh = open(self.path, "a+b")
+        try:
+            if os.name == "posix":
+                import fcntl
+
+                fcntl.flock(self._fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            else:  # pragma: no cover - exercised on Windows lab PCs only
+                import msvcrt
+
+                self._fh.seek(0)
+                msvcrt.locking(self._fh.fileno(), msvcrt.LK_NBLCK, 1)
+        except OSError:
+            self._fh.close()
+            raise LockHeldError(f"{self.path} is locked by another process") from None
+
+    def release(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()  # closing the descriptor releases flock/msvcrt locks
+

@@ -67,6 +67,11 @@ class Journal:
         os.write(self._fd, line.encode("utf-8"))
         os.fsync(self._fd)
 
+    def truncate(self) -> None:
+        """Empty the journal (for a journal whose events are now safely recorded elsewhere)."""
+        os.ftruncate(self._fd, 0)
+        os.fsync(self._fd)
+
     def close(self) -> None:
         if self._fd >= 0:
             os.close(self._fd)

@@ -27,6 +27,7 @@ import numpy as np
 
 from labstand import __version__
 from labstand.archive import atomic
+from labstand.archive.atomic import ExclusiveLock, LockHeldError
 from labstand.archive.errors import ArchiveError, ArchiveLockedError
 from labstand.archive.journal import EVENT_KINDS, Journal, read_events
 from labstand.archive.pointfile import point_filename, read_point_file, read_point_frf, read_point_summary, \
@@ -122,30 +123,16 @@ def stack_frfs(pairs: Sequence[tuple[Mapping[str, Any], FrfData]], *, estimator:
                      coherence=np.vstack([frf.coherence for _, frf in pairs]))
 
 
-class _WriteLock:
+class _WriteLock(ExclusiveLock):
     """An exclusive advisory lock on ``<dir>/.lock``; the OS drops it when the process dies."""
 
     def __init__(self, directory: Path) -> None:
-        self.path = directory / LOCK_FILE
-        self._fh = open(self.path, "a+b")
         try:
-            if os.name == "posix":
-                import fcntl
-
-                fcntl.flock(self._fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-            else:  # pragma: no cover - exercised on Windows lab PCs only
-                import msvcrt
-
-                self._fh.seek(0)
-                msvcrt.locking(self._fh.fileno(), msvcrt.LK_NBLCK, 1)
-        except OSError:
-            self._fh.close()
-            raise ArchiveLockedError(f"{directory}: another process is writing this archive (lock {self.path} "
-                                     f"is held); stop it first or open the archive read-only") from None
-
-    def release(self) -> None:
-        if not self._fh.closed:
-            self._fh.close()  # closing the descriptor releases flock/msvcrt locks
+            super().__init__(directory / LOCK_FILE)
+        except LockHeldError:
+            raise ArchiveLockedError(f"{directory}: another process is writing this archive (lock "
+                                     f"{directory / LOCK_FILE} is held); stop it first or open the archive "
+                                     "read-only") from None
 
 
 def _parse_time(text: str, where: str) -> _dt.datetime:

@@ -4,4 +4,7 @@ import sys
 
 from labstand.cli import main
 
-sys.exit(main())
+# The guard matters: Dask's LocalCluster starts its workers by spawning fresh interpreters that import
+# the main module again (as __mp_main__); unguarded, each would run the command line once more.
+if __name__ == "__main__":
+    sys.exit(main())
