@@ -101,8 +101,16 @@ def test_closed_pipe_prints_no_traceback():
 
 def test_building_the_parser_imports_nothing_heavy():
     code = ("import sys; from labstand.cli import build_parser; build_parser(['--version']); "
-            "build_parser(['table2']); heavy = [m for m in ('numpy', 'scipy', 'h5py', 'matplotlib', 'pyuff') "
+            "build_parser(['table2']); build_parser(['campaign']); build_parser(['study']); "
+            "heavy = [m for m in ('numpy', 'scipy', 'h5py', 'matplotlib', 'pyuff', 'pandas', 'dask', 'distributed') "
             "if m in sys.modules]; print(','.join(heavy))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "", out.stdout + out.stderr
+
+
+def test_importing_labstand_and_its_campaigns_imports_no_dask():
+    code = ("import sys, labstand, labstand.campaign, labstand.campaign.study; "
+            "print(','.join(m for m in ('dask', 'distributed') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and out.stdout.strip() == "", out.stdout + out.stderr
 

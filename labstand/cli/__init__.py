@@ -37,6 +37,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "reprocess": ("labstand.cli.run", "recompute FRFs from an archive's raw bursts or from external time data"),
     "export": ("labstand.cli.archive", "export a session archive's FRFs to UFF 58 (with geometry) or CSV"),
     "fit": ("labstand.cli.fit", "fit the FE model to an archive's FRFs or to a natural-frequency table"),
+    "campaign": ("labstand.cli.campaign", "one analysis over many archives or data files, in parallel (Dask)"),
+    "study": ("labstand.cli.campaign", "Monte-Carlo robustness of the LQR design or sensor choice to fitted parameters"),
     "report": ("labstand.cli.report", "write the HTML report of a session archive"),
     "lqr": ("labstand.cli.control", "LQR design for the bimorph, closed-loop simulation, LQG, sensors"),
     "model": ("labstand.cli.model", "natural frequencies and damping of the strip model"),

@@ -1,0 +1,246 @@
+"""Campaigns (issue 17): many archives, one table, on a real LocalCluster (two worker processes).
+
+The archives are tiny simulated sessions with their own truths (sessions/simulated_campaign.py: 6 points,
+2 bursts each), and the fits use a cheap model (tension only, modal FRFs, 32 elements) so that the suite
+stays fast; what is checked is that a campaign gives what single runs give, not the fit's accuracy (that is
+tests/test_acceptance_sim_fit.py). Every cluster started here is closed, and no worker process outlives it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import psutil
+import pytest
+
+from labstand.campaign import IdentifyTask, ReprocessTask, RUN_COLUMNS, execute, expand_sources, read_table, run
+from labstand.campaign.table import ResultStore, frame, options_text, write_table
+from labstand.cli import main
+from labstand.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "sessions"))
+from simulated_campaign import simulated_archives  # noqa: E402
+
+CHEAP_FIT = ["--free", "tension", "--method", "modal", "--elements", "32"]
+LABSTAND = [sys.executable, "-m", "labstand.cli"]
+
+
+def _children() -> set[int]:
+    """Child processes, but multiprocessing's resource tracker (one per interpreter, exits with it)."""
+    out = set()
+    for p in psutil.Process().children(recursive=True):
+        try:
+            if "resource_tracker" not in " ".join(p.cmdline()):
+                out.add(p.pid)
+        except psutil.Error:
+            pass
+    return out
+
+
+def _assert_no_new_children(before: set[int], timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while _children() - before and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _children() - before, "worker processes outlived their cluster"
+
+
+@pytest.fixture(scope="module")
+def archives(tmp_path_factory) -> list[Path]:
+    return simulated_archives(tmp_path_factory.mktemp("campaign") / "runs", 3, seed=5, points=6, averages=2)
+
+
+@pytest.fixture(scope="module")
+def corrupt(archives, tmp_path_factory) -> Path:
+    """An archive whose first point file was cut short (a disk that filled up while it was copied)."""
+    bad = tmp_path_factory.mktemp("corrupt") / "corrupt_archive"
+    shutil.copytree(archives[0], bad)
+    point = sorted(bad.glob("blocks/*/point_000.h5"))[0]
+    point.write_bytes(point.read_bytes()[:4000])
+    return bad
+
+
+@pytest.fixture(scope="module")
+def client():
+    """One LocalCluster of 2 processes for the tests that pass a client (the notebook path)."""
+    from labstand.campaign.engine import local_cluster
+
+    before = _children()
+    with local_cluster(2) as c:
+        yield c
+    _assert_no_new_children(before)
+
+
+def _json(capsys, argv: list[str]) -> dict:
+    capsys.readouterr()
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def _result(df: pd.DataFrame) -> pd.DataFrame:
+    return df[[c for c in df.columns if c not in RUN_COLUMNS]]
+
+
+def test_the_api_on_a_given_client_equals_the_serial_reference(archives, corrupt, client):
+    sources = [archives[0].parent, corrupt]          # a folder of archives, and one archive
+    task = IdentifyTask(max_order=24)
+    on_cluster = run(sources, task, client=client)
+    serial = run(sources, task, workers=1)
+    pd.testing.assert_frame_equal(_result(on_cluster), _result(serial))
+    assert list(on_cluster["status"]).count("ok") == 3 and len(on_cluster) == 4
+    assert on_cluster["worker"].nunique() >= 1 and (serial["worker"] == serial["worker"][0]).all()
+    freqs = on_cluster.loc[on_cluster["status"] == "ok", "mode1_frequency_Hz"]
+    assert freqs.between(65, 85).all()                 # mode 1 of 9-12 N strips
+
+
+def test_scheduler_option_connects_to_a_running_cluster(archives, client, tmp_path, capsys):
+    frf_dir = tmp_path / "frfs"
+    frf_dir.mkdir()
+    doc = _json(capsys, ["campaign", str(archives[1]), str(archives[2]), "--do", "reprocess", "--band", "50", "320",
+                         "--frf-dir", str(frf_dir), "--scheduler", client.scheduler.address,
+                         "--out", str(tmp_path / "rep.csv"), "--json", "--quiet"])
+    assert "Dask cluster at tcp://127.0.0.1" in doc["engine"] and doc["ok_rows"] == 2
+    for row in doc["rows"]:
+        with np.load(row["frf_file"]) as npz:
+            assert npz["H1"].shape == (row["n_frfs"], npz["f_Hz"].size) == (6, npz["f_Hz"].size)
+        peaks = json.loads(row["peaks_Hz"])
+        assert any(60 < f < 90 for f in peaks) and row["coherence_median"] > 0.9
+
+
+def test_a_killed_fit_campaign_resumes_with_the_rest_and_gives_the_rows_of_single_fits(archives, corrupt, client,
+                                                                                       tmp_path, capsys):
+    """The acceptance items in one flow: ``labstand campaign --do fit --workers 2`` is killed (-9) once a source
+    is done; its LocalCluster's workers die with it; the re-run finishes only the rest (here on another
+    cluster, through --scheduler); every row equals a single ``labstand fit``, the corrupt archive is a row
+    with its error."""
+    sources = [*map(str, archives), str(corrupt)]
+    out = tmp_path / "fits.parquet"
+    journal = out.with_name(out.name + ".journal.jsonl")
+    proc = subprocess.Popen([*LABSTAND, "campaign", *sources, "--do", "fit", *CHEAP_FIT, "--workers", "2",
+                             "--out", str(out), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 300
+        while not (journal.exists() and journal.stat().st_size) and proc.poll() is None:
+            assert time.monotonic() < deadline, "no source finished in 300 s"
+            time.sleep(0.02)
+        workers = psutil.Process(proc.pid).children(recursive=True)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()
+    _, alive = psutil.wait_procs(workers, timeout=20)
+    assert not alive, f"worker processes outlived the killed campaign: {alive}"
+    done_before = {json.loads(line)["source"] for line in journal.read_text().splitlines() if line.strip()}
+    assert 1 <= len(done_before) < len(sources), "the kill was meant to land midway"
+
+    doc = _json(capsys, ["campaign", *sources, "--do", "fit", *CHEAP_FIT, "--scheduler", client.scheduler.address,
+                         "--out", str(out), "--json", "--quiet"])
+    assert (doc["skipped"], doc["ran"]) == (len(done_before), len(sources) - len(done_before))
+    assert (doc["ok_rows"], doc["failed_rows"]) == (3, 1) and not journal.exists()
+    rows = {r["source"]: r for r in doc["rows"]}
+    assert sorted(rows) == sorted(str(Path(s).resolve()) for s in sources)       # each source once
+    bad = rows[str(corrupt.resolve())]
+    assert bad["status"] == "failed" and bad["error_type"] == "DataFormatError" and "point_000.h5" in bad["error"]
+    for archive in archives:
+        single = _json(capsys, ["fit", str(archive), *CHEAP_FIT, "--json"])
+        row = rows[str(archive.resolve())]
+        assert row["status"] == "ok" and row["block"] == single["block"]
+        for name, p in single["parameters"].items():
+            assert (row[name], row[f"{name}_std"], row[f"{name}_at_bound"]) == (p["value"], p["std"], p["at_bound"])
+        assert json.loads(row["modes"]) == single["modes"]
+        assert row["residual_rms"] == single["residual"]["rms"] and row["n_points"] == single["n_points"]
+        assert row["tension_N_low95"] < row["tension_N"] < row["tension_N_high95"]
+    table = read_table(out)
+    assert len(table) == 4 and table["worker"].nunique() >= 2                  # both runs wrote rows
+    pd.testing.assert_frame_equal(_result(table), _result(frame(doc["rows"])), check_dtype=False)
+
+
+def test_resume_retry_and_refusals(archives, corrupt, tmp_path, capsys):
+    out = tmp_path / "ident.parquet"
+    sources = [str(archives[0]), str(corrupt)]
+    first = execute(sources, IdentifyTask(max_order=16), workers=1, out=out)
+    assert len(first.ran) == 2 and first.failed == (str(corrupt.resolve()),)
+    again = execute(sources, IdentifyTask(max_order=16), workers=1, out=out)
+    assert again.ran == () and len(again.skipped) == 2
+    pd.testing.assert_frame_equal(again.table, first.table)
+    retry = execute(sources, IdentifyTask(max_order=16), workers=1, out=out, retry_failed=True)
+    assert retry.ran == (str(corrupt.resolve()),)
+    with pytest.raises(ConfigError, match="another analysis"):
+        execute(sources, IdentifyTask(max_order=18), workers=1, out=out)
+    with ResultStore(out, task="identify", options=options_text(IdentifyTask(max_order=16).options())):
+        with pytest.raises(ConfigError, match="another campaign is writing"):
+            execute(sources, IdentifyTask(max_order=16), workers=1, out=out)
+    assert main(["campaign", str(archives[0]), "--do", "identify", "--free", "tension", "--workers", "1",
+                 "--out", str(tmp_path / "x.csv")]) == 1
+    assert "--free does not apply to --do identify" in capsys.readouterr().err
+
+
+def test_a_cut_journal_line_loses_only_that_source(tmp_path):
+    out = tmp_path / "t.csv"
+    options = options_text({"a": 1})
+    row = {"source": "/x/a", "block": "B", "task": "t", "task_options": options, "status": "ok", "value": 0.1}
+    with ResultStore(out, task="t", options=options) as store:
+        store.add("/x/a", [row])
+        store._journal.append({"kind": "source_done", "source": "/x/b", "rows": [{**row, "source": "/x/b"}]})
+    out.unlink()                                   # as if the kill came before any table was written
+    journal = out.with_name(out.name + ".journal.jsonl")
+    journal.write_text(json.dumps({"kind": "source_done", "source": "/x/a", "rows": [row]}) + "\n"
+                       + '{"kind": "source_done", "source": "/x/b", "ro')
+    with ResultStore(out, task="t", options=options) as store:
+        assert store.finished() == {"/x/a"}
+    assert read_table(out)["value"].tolist() == [0.1]
+
+
+def test_csv_and_parquet_tables_hold_the_same_numbers(tmp_path):
+    rng = np.random.default_rng(3)
+    rows = [{"source": f"/s/{i}", "block": "T10p50N", "status": "ok", "error": "", "x": float(v),
+             "flag": bool(v > 0), "n": i, "note": "a,b \"quoted\""} for i, v in enumerate(rng.normal(size=50) * 1e-7)]
+    rows.append({"source": "/s/bad", "block": "", "status": "failed", "error": "DataFormatError: x", "x": math.nan})
+    df = frame(rows)
+    for name in ("t.csv", "t.parquet"):
+        write_table(tmp_path / name, df)
+        back = read_table(tmp_path / name)
+        assert back["x"].iloc[:50].tolist() == df["x"].iloc[:50].tolist()     # bit for bit
+        assert math.isnan(back["x"].iloc[50]) and back["error"].iloc[50] == "DataFormatError: x"
+        assert back["note"].iloc[0] == 'a,b "quoted"' and back["block"].iloc[50] == ""
+        assert [bool(v) for v in back["flag"].iloc[:50]] == [bool(v) for v in df["flag"].iloc[:50]]
+
+
+def test_sources_expand_globs_and_folders_once_each(archives, corrupt, tmp_path):
+    folder = archives[0].parent
+    (folder / "extra.uff").write_text("")
+    records = tmp_path / "records"
+    records.mkdir()
+    np.save(records / "r1.npy", np.zeros((3, 8)))
+    try:
+        found = expand_sources([folder, str(folder / "sim_00*"), corrupt, records])
+    finally:
+        (folder / "extra.uff").unlink()
+    assert found == [(folder / "extra.uff").resolve(), *(a.resolve() for a in archives), corrupt.resolve(),
+                     records.resolve()]
+    with pytest.raises(ConfigError, match="no such file"):
+        expand_sources([tmp_path / "nothing"])
+    with pytest.raises(ConfigError, match="matches nothing"):
+        expand_sources([str(tmp_path / "nothing*")])
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ConfigError, match="holds no archive"):
+        expand_sources([empty])
+
+
+def test_an_unreadable_time_file_is_a_failed_row(tmp_path):
+    bad = tmp_path / "bad.npy"
+    np.save(bad, np.zeros(4))
+    df = run([bad], ReprocessTask(), workers=1)
+    assert df["status"].tolist() == ["failed"] and df["error_type"][0] == "DataFormatError" and "bad.npy" in df["error"][0]
