@@ -179,6 +179,39 @@ def design_lqr(model: StripModel, weights: LqrWeights | None = None,
                      riccati_residual_rel=residual, closed_loop_eigenvalues=eig)
 
 
+def gain_on(design: LqrDesign, nominal: StripModel, plant: StripModel) -> np.ndarray:
+    """The controller designed on ``nominal`` as a gain on ``plant``'s B-spline state [w; v] (1, 2 n_dof).
+
+    The controller reads the modal coordinates of the nominal model, q_i = int rhoA_nom phi_i w dx (and
+    the same of v); on the nominal's own basis that is Phi'M w (``design.gain_full``). A plant with
+    another patch position has other knots (the mesh is graded toward the patch edges), so the same
+    integrals are taken exactly on its basis: Gauss quadrature on the union of both meshes' break points,
+    where every integrand is a polynomial of degree 6 (rhoA_nom is constant between the nominal's break
+    points). On an identical mesh this is ``design.gain_full`` itself.
+    """
+    mesh_n, mesh_p = nominal.matrices.mesh, plant.matrices.mesh
+    if np.array_equal(mesh_n.knots, mesh_p.knots) and nominal.n_dof == plant.n_dof:
+        return design.gain_full
+    return cross_gain(design, nominal, plant)
+
+
+def cross_gain(design: LqrDesign, nominal: StripModel, plant: StripModel) -> np.ndarray:
+    """:func:`gain_on` by quadrature, whatever the meshes (on identical ones it reproduces Phi'M)."""
+    mesh_n, mesh_p = nominal.matrices.mesh, plant.matrices.mesh
+    breaks = np.union1d(mesh_n.breakpoints_m, mesh_p.breakpoints_m)
+    a, b = breaks[:-1], breaks[1:]
+    keep = b - a > 1e-12 * nominal.design.length_m
+    a, b = a[keep], b[keep]
+    gx, gw = np.polynomial.legendre.leggauss(5)
+    half = 0.5 * (b - a)
+    x = ((0.5 * (a + b))[:, None] + half[:, None] * gx).ravel()
+    weight = (half[:, None] * gw).ravel() * np.repeat(nominal.design.coefficients(0.5 * (a + b))["rhoA"], gx.size)
+    cross = (nominal.basis(x).T @ plant.basis(x).multiply(weight[:, None])).toarray()  # (n_dof_nom, n_dof_plant)
+    modal = design.modes.T @ cross                                                      # q = modal @ w_plant
+    n = design.n_modes
+    return np.hstack([design.gain_modal[:, :n] @ modal, design.gain_modal[:, n:] @ modal])
+
+
 @dataclass(frozen=True)
 class ModeChange:
     """One mode's pole before and after closing the loop on the full-order model."""
