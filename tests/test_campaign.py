@@ -102,6 +102,19 @@ def test_the_api_on_a_given_client_equals_the_serial_reference(archives, corrupt
     assert freqs.between(65, 85).all()                 # mode 1 of 9-12 N strips
 
 
+def test_every_engine_runs_tasks_with_one_blas_thread(client):
+    from labstand.campaign.engine import DaskEngine, SerialEngine
+
+    def blas_threads(_):   # a closure: pickled by value for the workers
+        from threadpoolctl import threadpool_info
+
+        import scipy.linalg  # noqa: F401 - scipy's own BLAS too
+        return sorted({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
+
+    for engine in (SerialEngine(), DaskEngine(client, "")):
+        assert [r for _, r in engine.map_unordered(blas_threads, [0, 1])] == [[1], [1]]
+
+
 def test_scheduler_option_connects_to_a_running_cluster(archives, client, tmp_path, capsys):
     frf_dir = tmp_path / "frfs"
     frf_dir.mkdir()
@@ -114,6 +127,20 @@ def test_scheduler_option_connects_to_a_running_cluster(archives, client, tmp_pa
             assert npz["H1"].shape == (row["n_frfs"], npz["f_Hz"].size) == (6, npz["f_Hz"].size)
         peaks = json.loads(row["peaks_Hz"])
         assert any(60 < f < 90 for f in peaks) and row["coherence_median"] > 0.9
+
+
+def test_a_study_on_the_cluster_equals_the_serial_study(client):
+    from labstand.campaign.study import run_study
+    from labstand.control.montecarlo import ParameterDistribution, ParameterPrior
+    from labstand.control.study import StudyConfig
+
+    prior = ParameterPrior(overrides=(ParameterDistribution("tension_N", "normal", 10.5, 0.3),
+                                      ParameterDistribution("patch_position_m", "uniform", 0.015, 0.017)))
+    config = StudyConfig(actuator_scale=1e4, n_elements=32, n_modes=6, t_end_s=0.3)
+    on_cluster = run_study("lqr", prior, config, samples=4, seed=2, chunk=1, client=client)
+    serial = run_study("lqr", prior, config, samples=4, seed=2, workers=1)
+    pd.testing.assert_frame_equal(on_cluster.table, serial.table)
+    assert on_cluster.table["stable"].all() and "given client" in on_cluster.engine
 
 
 def test_a_killed_fit_campaign_resumes_with_the_rest_and_gives_the_rows_of_single_fits(archives, corrupt, client,

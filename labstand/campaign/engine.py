@@ -22,6 +22,7 @@ import contextlib
 import functools
 import logging
 import os
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
@@ -47,17 +48,23 @@ def available_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+_BLAS: dict[str, Any] = {"controller": None, "modules": -1}
+
+
 @contextlib.contextmanager
 def one_blas_thread() -> Iterator[None]:
     """Limit BLAS/OpenMP to one thread within the block (threadpoolctl, where it is installed).
 
-    The model's matrices are small: on a busy machine BLAS threads only contend (tests/conftest.py)."""
+    The model's matrices are small: on a busy machine BLAS threads only contend (tests/conftest.py). Finding
+    the loaded BLAS libraries costs ~10 ms, so it is done again only when modules were imported since."""
     try:
-        from threadpoolctl import threadpool_limits
+        from threadpoolctl import ThreadpoolController
     except ImportError:
         yield
         return
-    with threadpool_limits(limits=1):
+    if _BLAS["controller"] is None or _BLAS["modules"] != len(sys.modules):
+        _BLAS["controller"], _BLAS["modules"] = ThreadpoolController(), len(sys.modules)
+    with _BLAS["controller"].limit(limits=1):
         yield
 
 
@@ -90,7 +97,7 @@ class DaskEngine:
 
     @property
     def n_workers(self) -> int:
-        return len(self.client.scheduler_info(n_workers=-1).get("workers", {})) or 1
+        return len(self.client.nthreads()) or 1
 
     def map_unordered(self, func: Callable[[T], R], items: Sequence[T]) -> Iterator[tuple[int, R | BaseException]]:
         from distributed import as_completed

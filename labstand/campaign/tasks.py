@@ -146,19 +146,19 @@ class FitTask:
 
     Attributes
     ----------
-    free : parameter names or aliases (labstand.fit.parameters)
-    band_Hz : fit band [Hz]
+    free : parameter names or aliases (labstand.fit.parameters); None: the fit's default
+    band_Hz : fit band [Hz]; None: the fit's default
     estimator : 'H1' or 'H2'
     tension_prior : None, 'loadcell' or (mean_N, std_N)
-    n_elements : model elements while fitting
+    n_elements : model elements while fitting; None: the fit's default
     method : 'direct' or 'modal' model FRFs
     """
 
-    free: tuple[str, ...] | str = ()
-    band_Hz: tuple[float, float] = ()  # type: ignore[assignment]
+    free: tuple[str, ...] | str | None = None
+    band_Hz: tuple[float, float] | None = None
     estimator: str = "H1"
     tension_prior: str | tuple[float, float] | None = None
-    n_elements: int = 0
+    n_elements: int | None = None
     method: str = "direct"
     name: ClassVar[str] = "fit"
 

@@ -114,8 +114,8 @@ def _task(args: argparse.Namespace):
         prior = _prior(args.tension_prior)
         if prior is not None and prior != "loadcell":
             prior = (prior.mean_N, prior.std_N)
-        return task_named("fit", free=args.free or (), band_Hz=band or (), estimator=args.estimator,
-                          tension_prior=prior, n_elements=args.elements or 0, method=args.method or "direct")
+        return task_named("fit", free=args.free, band_Hz=band, estimator=args.estimator, tension_prior=prior,
+                          n_elements=args.elements, method=args.method or "direct")
     common = {k: getattr(args, k) for k in ("window", "averages", "drive_channel") if getattr(args, k) is not None}
     if args.task == "identify":
         return task_named("identify", band_Hz=band, estimator=args.estimator, max_order=args.max_order or 40,
