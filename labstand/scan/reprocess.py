@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
+import re
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -55,25 +56,21 @@ class ReprocessedFrf:
 
 
 def source_kind(source: str | Path) -> str:
-    """Which reader a source needs: ``'archive'``, ``'npy'``, ``'csv'`` or ``'uff'``."""
-    p = Path(source)
-    if p.is_dir():
-        if (p / "session.json").is_file():
-            return "archive"
-        suffixes = {q.suffix.lower() for q in p.iterdir() if q.is_file()}
-        for kind, suffix in (("npy", ".npy"), ("csv", ".csv")):
-            if suffix in suffixes:
-                return kind
-        raise DataFormatError(f"{p}: expected a session archive (session.json) or a directory of .npy or .csv "
-                              f"records, found neither")
-    if not p.exists():
-        raise DataFormatError(f"{p}: no such file or directory")
-    suffix = p.suffix.lower()
-    kinds = {".npy": "npy", ".csv": "csv", ".uff": "uff", ".unv": "uff"}
-    if suffix not in kinds:
-        raise DataFormatError(f"{p}: unknown time-data format '{suffix}'; expected .npy, .csv, .uff/.unv or an "
-                              f"archive directory")
-    return kinds[suffix]
+    """Which reader a time-data source needs: ``'archive'``, ``'npy'``, ``'csv'`` or ``'uff'``.
+
+    Raises
+    ------
+    DataFormatError
+        If the source holds FRFs (nothing to recompute them from) or is of no known kind.
+    """
+    from labstand.io.frf_source import source_kind as any_kind
+
+    kind = any_kind(source)
+    kinds = {"archive": "archive", "npy": "npy", "csv-time": "csv", "uff-time": "uff"}
+    if kind not in kinds:
+        raise DataFormatError(f"{source}: holds FRFs ({kind}), not time data: there is nothing to recompute them "
+                              "from; they are read as they are")
+    return kinds[kind]
 
 
 def archive_point_time_data(archive: Any, block: str, point_index: int) -> tuple[TimeData, dict[str, Any]]:
@@ -97,7 +94,7 @@ def archive_point_time_data(archive: Any, block: str, point_index: int) -> tuple
     return data, {"x_m": record.x_m, "status": record.status}
 
 
-def reprocess(source: str | Path, *, estimator: str = "H1", window: str = "rectangular",
+def reprocess(source: str | Path, *, estimator: str = "H1", window: str | None = None,
               averages: int | None = None, drive_channel: int | None = None, nperseg: int | None = None,
               blocks: tuple[str, ...] | None = None) -> tuple[str, list[ReprocessedFrf]]:
     """Recompute the FRFs of ``source``. Returns (source kind, FRFs in order).
@@ -107,8 +104,9 @@ def reprocess(source: str | Path, *, estimator: str = "H1", window: str = "recta
     source : path
         Archive directory, .npy file/dir, .csv file/dir, or UFF file.
     estimator : {'H1', 'H2'}
-    window : str
-        :class:`labstand.signals.WindowSpec` text form.
+    window : str, optional
+        :class:`labstand.signals.WindowSpec` text form (default: rectangular for bursts and records, Hann
+        for one continuous record cut into Welch segments).
     averages : int, optional
         Use only the first ``averages`` bursts/records.
     drive_channel : int, optional
@@ -133,7 +131,7 @@ def reprocess(source: str | Path, *, estimator: str = "H1", window: str = "recta
             for index in sorted(archive.completed_points(block)):
                 data, info = archive_point_time_data(archive, block, index)
                 est = reprocess_time_data(data, **options)  # type: ignore[arg-type]
-                out.append(ReprocessedFrf(label=f"{block}/p{index:03d}", estimate=est, block=block,
+                out.append(ReprocessedFrf(label=f"{block}/point {index + 1}", estimate=est, block=block,
                                           point_index=index, x_m=info["x_m"], status=info["status"]))
         if not out:
             raise DataFormatError(f"{source}: the archive has no finished point to reprocess")
@@ -170,9 +168,18 @@ def write_frfs(path: str | Path, frfs: list[ReprocessedFrf]) -> Path:
     coh = np.vstack([f.estimate.coherence[0] for f in frfs])
     labels = [f.label for f in frfs]
     if p.suffix.lower() == ".npz":
-        np.savez(p, f_Hz=f_Hz, labels=np.array(labels), H1=H1, H2=H2, coherence=coh,
-                 x_m=np.array([np.nan if f.x_m is None else f.x_m for f in frfs]),
-                 estimator=np.array(frfs[0].estimate.estimator), window=np.array(frfs[0].estimate.window.text))
+        from labstand.io.frfset import FrfDof, FrfSet, quantity_from_unit
+        from labstand.io.npz_frf import write_npz_frfs
+
+        est = frfs[0].estimate
+        unit = est.response_units[0] if est.response_units else ""
+        frf_set = FrfSet(f_Hz=f_Hz, H=H1 if est.estimator == "H1" else H2, coherence=coh,
+                         quantity=quantity_from_unit(unit), response_unit=unit, reference_unit=est.drive_unit,
+                         responses=tuple(FrfDof(label) for label in labels), estimator=est.estimator, name=p.stem,
+                         x_m=[np.nan if f.x_m is None else f.x_m for f in frfs])
+        write_npz_frfs(p, frf_set, other_estimates={"H2" if est.estimator == "H1" else "H1":
+                                                    H2 if est.estimator == "H1" else H1},
+                       window=est.window.text, n_averages=np.array([f.estimate.n_averages for f in frfs]))
     elif p.suffix.lower() == ".csv":
         est_name = frfs[0].estimate.estimator
         H = H1 if est_name == "H1" else H2
@@ -180,7 +187,7 @@ def write_frfs(path: str | Path, frfs: list[ReprocessedFrf]) -> Path:
             writer = csv.writer(fh)
             header = ["f_Hz"]
             for label in labels:
-                safe = label.replace("/", "_")
+                safe = re.sub(r"[^A-Za-z0-9]+", "_", label).strip("_")
                 header += [f"{safe}_{est_name}_re", f"{safe}_{est_name}_im", f"{safe}_coherence"]
             writer.writerow(header)
             for k in range(f_Hz.size):
@@ -191,3 +198,113 @@ def write_frfs(path: str | Path, frfs: list[ReprocessedFrf]) -> Path:
     else:
         raise ConfigError("unknown output format", key="--out", value=str(p), allowed="a .npz or .csv file name")
     return p
+
+
+def _finite(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+@dataclass(frozen=True)
+class ReprocessResult:
+    """What :func:`reprocess_source` did: one row per FRF (label, block, point, x, averages, coherence, peaks).
+
+    ``as_dict()`` is the ``labstand reprocess --json`` document (without the envelope).
+    """
+
+    source: Path
+    kind: str
+    estimator: str | None
+    window: str | None
+    band_Hz: tuple[float, float] | None
+    notes: tuple[str, ...]
+    rows: tuple[dict[str, Any], ...]
+    df_Hz: float
+    frfs: tuple[ReprocessedFrf, ...] = ()
+    out: Path | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"source": str(self.source), "kind": self.kind, "estimator": self.estimator, "window": self.window,
+                "band_Hz": None if self.band_Hz is None else list(self.band_Hz), "notes": list(self.notes),
+                "df_Hz": self.df_Hz, "out": None if self.out is None else str(self.out), "frfs": list(self.rows)}
+
+
+def _row(label: str, f: np.ndarray, H: np.ndarray, coh: np.ndarray | None, band: tuple[float, float] | None, *,
+         prominence_dB: float, min_rel_level_dB: float, **fields: Any) -> dict[str, Any]:
+    sel = (np.ones_like(f, dtype=bool) if band is None else (f >= band[0]) & (f <= band[1])) & np.isfinite(H)
+    lo, hi = band if band is not None else (None, None)
+    peaks = find_frf_peaks(f, H, prominence_dB=prominence_dB, min_rel_level_dB=min_rel_level_dB, f_min_Hz=lo,
+                           f_max_Hz=hi, coherence=coh)
+    return {"label": label, **fields,
+            "min_coherence": None if coh is None or not np.any(sel) else _finite(float(np.min(coh[sel]))),
+            "peaks": [{"f_Hz": p.f_Hz, "magnitude": p.magnitude, "coherence": p.coherence,
+                       "prominence_dB": p.prominence_dB} for p in peaks]}
+
+
+def reprocess_source(source: str | Path, *, estimator: str = "H1", window: str | None = None,
+                     averages: int | None = None, drive_channel: int | None = None, nperseg: int | None = None,
+                     blocks: tuple[str, ...] | None = None, band_Hz: tuple[float, float] | None = None,
+                     prominence_dB: float = 6.0, min_rel_level_dB: float | None = -20.0,
+                     out: str | Path | None = None) -> ReprocessResult:
+    """FRFs of any source, with peaks and a coherence summary per FRF: what ``labstand reprocess`` prints.
+
+    Time data and archives are reprocessed from their raw records (see :func:`reprocess`); a file of FRFs
+    (UFF 58 type 4, CSV, npz) is read as it is. The band defaults to the session's gate band within the
+    anti-alias low-pass (archives) or the lines with a value and coherence (FRF files); ``out`` writes the
+    recomputed FRFs (.npz or .csv).
+    """
+    from labstand.io.frf_source import FRF_KINDS, read_frf_source, usable_band_Hz
+    from labstand.io.frf_source import source_kind as any_kind
+    from labstand.signals.reprocess import ONE_AVERAGE_NOTE, averaging_text
+
+    path = Path(source)
+    kind = any_kind(path)
+    notes: list[str] = []
+    band = band_Hz
+    options = dict(prominence_dB=prominence_dB, min_rel_level_dB=min_rel_level_dB)
+    if kind in FRF_KINDS and kind != "archive":
+        if out is not None:
+            raise ConfigError(f"{path} holds FRFs already: nothing is recomputed, so there is nothing new to write",
+                              key="--out", value=str(out))
+        read = read_frf_source(path, estimator=estimator)
+        notes = ["FRFs read as they are: the file holds no time data to recompute them from", *read.notes]
+        if band is None:
+            band = usable_band_Hz(read.sets[0])
+            notes.append(f"band {band[0]:g}-{band[1]:g} Hz: the lines with a value"
+                         + (" and coherence >= 0.5" if read.sets[0].coherence is not None else "")
+                         + " (--band to change)")
+        rows = []
+        for s in read.sets:
+            for i, dof in enumerate(s.responses):
+                x = None if s.x_m is None else float(s.x_m[i])
+                rows.append(_row(f"{s.name}/{dof.label}", s.f_Hz, s.H[i, 0],
+                                 None if s.coherence is None else s.coherence[i, 0], band, block=s.name, point=None,
+                                 x_mm=None if x is None or not math.isfinite(x) else 1e3 * x, status=None,
+                                 n_averages=None, df_Hz=s.df_Hz,
+                                 coherence_note=None if s.coherence is not None else "the file has no coherence",
+                                 **options))
+        return ReprocessResult(source=path, kind=kind, estimator=read.sets[0].estimator or None, window=None,
+                               band_Hz=band, notes=tuple(notes), rows=tuple(rows), df_Hz=read.sets[0].df_Hz)
+    if kind == "archive" and band is None:
+        from labstand.archive import SessionArchive
+        from labstand.archive.frames import default_band_Hz
+
+        band = default_band_Hz(SessionArchive.open(path))
+        if band is not None:
+            notes.append(f"band {band[0]:g}-{band[1]:g} Hz: the session's quality-gate band within the anti-alias "
+                         "low-pass (--band to change)")
+    kind, frfs = reprocess(path, estimator=estimator, window=window, averages=averages, drive_channel=drive_channel,
+                           nperseg=nperseg, blocks=blocks)
+    notes.insert(0, averaging_text(frfs[0].estimate))
+    written = write_frfs(out, frfs) if out is not None else None
+    rows = []
+    for frf in frfs:
+        est = frf.estimate
+        one = est.n_averages == 1
+        row = _row(frf.label, est.f_Hz, est.H[0], None if one else est.coherence[0], band, block=frf.block,
+                   point=None if frf.point_index is None else frf.point_index + 1,
+                   x_mm=None if frf.x_m is None else 1e3 * frf.x_m, status=frf.status, n_averages=est.n_averages,
+                   df_Hz=est.df_Hz, coherence_note=ONE_AVERAGE_NOTE if one else None, **options)
+        rows.append(row)
+    return ReprocessResult(source=path, kind=kind, estimator=estimator, window=frfs[0].estimate.window.text,
+                           band_Hz=band, notes=tuple(notes), rows=tuple(rows), df_Hz=frfs[0].estimate.df_Hz,
+                           frfs=tuple(frfs), out=written)
