@@ -92,7 +92,7 @@ def _result(df: pd.DataFrame) -> pd.DataFrame:
 
 def test_the_api_on_a_given_client_equals_the_serial_reference(archives, corrupt, client):
     sources = [archives[0].parent, corrupt]          # a folder of archives, and one archive
-    task = IdentifyTask(max_order=24)
+    task = IdentifyTask(order=24)
     on_cluster = run(sources, task, client=client)
     serial = run(sources, task, workers=1)
     pd.testing.assert_frame_equal(_result(on_cluster), _result(serial))
@@ -126,7 +126,7 @@ def test_scheduler_option_connects_to_a_running_cluster(archives, client, tmp_pa
         with np.load(row["frf_file"]) as npz:
             assert npz["H1"].shape == (row["n_frfs"], npz["f_Hz"].size) == (6, npz["f_Hz"].size)
         peaks = json.loads(row["peaks_Hz"])
-        assert any(60 < f < 90 for f in peaks) and row["coherence_median"] > 0.9
+        assert any(60 < f < 90 for f in peaks) and any(200 < f < 240 for f in peaks) and row["coherence_min"] > 0
 
 
 def test_a_study_on_the_cluster_equals_the_serial_study(client):
@@ -196,18 +196,18 @@ def test_a_killed_fit_campaign_resumes_with_the_rest_and_gives_the_rows_of_singl
 def test_resume_retry_and_refusals(archives, corrupt, tmp_path, capsys):
     out = tmp_path / "ident.parquet"
     sources = [str(archives[0]), str(corrupt)]
-    first = execute(sources, IdentifyTask(max_order=16), workers=1, out=out)
+    first = execute(sources, IdentifyTask(order=16), workers=1, out=out)
     assert len(first.ran) == 2 and first.failed == (str(corrupt.resolve()),)
-    again = execute(sources, IdentifyTask(max_order=16), workers=1, out=out)
+    again = execute(sources, IdentifyTask(order=16), workers=1, out=out)
     assert again.ran == () and len(again.skipped) == 2
     pd.testing.assert_frame_equal(again.table, first.table)
-    retry = execute(sources, IdentifyTask(max_order=16), workers=1, out=out, retry_failed=True)
+    retry = execute(sources, IdentifyTask(order=16), workers=1, out=out, retry_failed=True)
     assert retry.ran == (str(corrupt.resolve()),)
     with pytest.raises(ConfigError, match="another analysis"):
-        execute(sources, IdentifyTask(max_order=18), workers=1, out=out)
-    with ResultStore(out, task="identify", options=options_text(IdentifyTask(max_order=16).options())):
+        execute(sources, IdentifyTask(order=18), workers=1, out=out)
+    with ResultStore(out, task="identify", options=options_text(IdentifyTask(order=16).options())):
         with pytest.raises(ConfigError, match="another campaign is writing"):
-            execute(sources, IdentifyTask(max_order=16), workers=1, out=out)
+            execute(sources, IdentifyTask(order=16), workers=1, out=out)
     assert main(["campaign", str(archives[0]), "--do", "identify", "--free", "tension", "--workers", "1",
                  "--out", str(tmp_path / "x.csv")]) == 1
     assert "--free does not apply to --do identify" in capsys.readouterr().err

@@ -77,14 +77,22 @@ def frame(rows: Iterable[Mapping[str, Any]]):
     middle = [c for c in seen if c not in KEY_COLUMNS and c not in RUN_COLUMNS]
     columns = [c for c in KEY_COLUMNS if c in seen] + middle + [c for c in RUN_COLUMNS if c in seen]
     df = pd.DataFrame.from_records(records, columns=columns)
-    for column in TEXT_COLUMNS:
-        if column in df:
-            df[column] = df[column].map(lambda v: "" if v is None or (isinstance(v, float) and math.isnan(v))
-                                        else str(v)).astype(object)
+    for column in df.columns:
+        if column in TEXT_COLUMNS:
+            df[column] = df[column].map(lambda v: "" if _missing(v) else str(v)).astype(object)
+        elif df[column].dtype == object and all(_missing(v) or (isinstance(v, (int, float)) and not isinstance(v, bool))
+                                                for v in df[column]):
+            # numbers with gaps, or nothing at all (a column only failed rows have): one float dtype, so a
+            # table read back from Parquet or CSV is the table that was written
+            df[column] = df[column].map(lambda v: math.nan if _missing(v) else float(v)).astype(float)
     if len(df) and "source" in df:
         df = df.sort_values(["source", "block"] if "block" in df else ["source"], kind="stable",
                             ignore_index=True)
     return df
+
+
+def _missing(value: Any) -> bool:
+    return value is None or (isinstance(value, float) and math.isnan(value))
 
 
 def write_table(path: Path, df) -> None:

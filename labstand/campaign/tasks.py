@@ -8,10 +8,11 @@ archive's tension blocks; one row for external data). A block that fails is a ro
 one failed row. Rows hold numbers, strings, booleans and ``None`` only; lists (the modes, the peaks) are
 JSON text, so the same row fits Parquet and CSV.
 
-The fit is :func:`labstand.fit.fit_archive` with the options of ``labstand fit`` (same defaults), and its
-row is :func:`fit_row` of the fit's ``as_dict()``: ``labstand fit ARCHIVE --json`` and a campaign give the
-same numbers. Identification is LSCF/LSFD (:func:`labstand.fit.identify_modes`) on an archive block's FRFs,
-or on the FRFs of external time data (:func:`labstand.scan.reprocess.reprocess`).
+Each task calls the function its command calls, with the same options and defaults: ``fit`` is
+:func:`labstand.fit.fit_archive` (archives) or :func:`labstand.fit.archive_fit.fit_frf_set` (FRF files),
+its row :func:`fit_row` of the fit's ``as_dict()``, so ``labstand fit SOURCE --json`` and a campaign give the
+same numbers; ``identify`` is :func:`labstand.fit.identify.identify_source`; ``reprocess`` is
+:func:`labstand.scan.reprocess.reprocess_source`.
 """
 
 from __future__ import annotations
@@ -111,38 +112,28 @@ def fit_row(document: Mapping[str, Any]) -> dict[str, Any]:
     return row
 
 
-def _open_archive(source: str, what: str):
-    from labstand.archive import SessionArchive
-    from labstand.campaign.sources import is_archive
-
-    if not is_archive(Path(source)):
-        raise DataFormatError(f"{source}: {what} needs a session archive (a folder with session.json)")
-    return SessionArchive.open(source)
-
-
-def _blocks_with_points(archive, source: str) -> list[str]:
-    blocks = [b for b in archive.blocks() if archive.completed_points(b)]
-    if not blocks:
-        raise DataFormatError(f"{source}: no block has any finished point")
-    return blocks
-
-
-def _per_block(archive, source: str, work) -> list[dict[str, Any]]:
-    """``work(block) -> row`` for every block with points; a block that raises is a failed row."""
+def _per_block(names: Sequence[str], work) -> list[dict[str, Any]]:
+    """``work(name) -> row`` for every block (set) name; a block that raises is a failed row."""
     rows = []
-    for block in _blocks_with_points(archive, source):
-        row: dict[str, Any] = {"block": block, "tension_nominal_N": float(archive.plan.tension_of(block))}
+    for name in names:
+        row: dict[str, Any] = {"block": name}
         try:
-            row.update(work(block))
+            row.update(work(name))
         except Exception as exc:  # noqa: BLE001 - one bad block is a row with its error, never the campaign's end
             row.update(failure(exc))
         rows.append(row)
     return rows
 
 
+def _nominal_tension(frf_set) -> float:
+    return _finite(frf_set.metadata.get("tension_nominal_N"))
+
+
 @dataclass(frozen=True)
 class FitTask:
-    """FE model updating of every block of an archive (``labstand fit``'s options and defaults).
+    """FE model updating of every block of a source, as ``labstand fit SOURCE`` does it for one block:
+    an archive block by :func:`labstand.fit.fit_archive`; FRFs from a file (UFF/CSV/npz, or time data), or
+    an archive with ``x_m``/``tension_N`` given, by :func:`labstand.fit.archive_fit.fit_frf_set`.
 
     Attributes
     ----------
@@ -152,6 +143,8 @@ class FitTask:
     tension_prior : None, 'loadcell' or (mean_N, std_N)
     n_elements : model elements while fitting; None: the fit's default
     method : 'direct' or 'modal' model FRFs
+    x_m : response positions [m] for files without geometry (the same for every source; ``--x-mm``)
+    tension_N : nominal tension the fit starts from [N] (default: each source's own)
     """
 
     free: tuple[str, ...] | str | None = None
@@ -160,6 +153,8 @@ class FitTask:
     tension_prior: str | tuple[float, float] | None = None
     n_elements: int | None = None
     method: str = "direct"
+    x_m: tuple[float, ...] | None = None
+    tension_N: float | None = None
     name: ClassVar[str] = "fit"
 
     def __post_init__(self) -> None:
@@ -169,6 +164,8 @@ class FitTask:
         object.__setattr__(self, "free", parse_free(self.free or DEFAULT_FREE))
         object.__setattr__(self, "band_Hz", tuple(float(f) for f in (self.band_Hz or DEFAULT_BAND_HZ)))
         object.__setattr__(self, "n_elements", int(self.n_elements or DEFAULT_ELEMENTS))
+        if self.x_m is not None:
+            object.__setattr__(self, "x_m", tuple(float(x) for x in self.x_m))
         if self.estimator not in ("H1", "H2"):
             raise ConfigError("unknown estimator", key="estimator", value=self.estimator, allowed="H1, H2")
         if self.method not in ("direct", "modal"):
@@ -184,125 +181,150 @@ class FitTask:
     def options(self) -> dict[str, Any]:
         return {"free": list(self.free), "band_Hz": list(self.band_Hz), "estimator": self.estimator,
                 "tension_prior": list(self.tension_prior) if isinstance(self.tension_prior, tuple)
-                else self.tension_prior, "n_elements": self.n_elements, "method": self.method}
+                else self.tension_prior, "n_elements": self.n_elements, "method": self.method,
+                "x_m": None if self.x_m is None else list(self.x_m), "tension_N": self.tension_N}
 
-    def fit(self, source: str, block: str | None = None):
-        """The :class:`labstand.fit.ArchiveFit` of one block, exactly as ``labstand fit`` computes it."""
-        from labstand.fit.archive_fit import fit_archive
+    def _fit_options(self) -> dict[str, Any]:
         from labstand.fit.update import TensionPrior
 
         prior = TensionPrior(*self.tension_prior) if isinstance(self.tension_prior, tuple) else self.tension_prior
-        return fit_archive(source, block=block, free=self.free, band_Hz=self.band_Hz, estimator=self.estimator,
-                           tension_prior=prior, n_elements=self.n_elements, method=self.method)
+        return dict(free=self.free, band_Hz=self.band_Hz, tension_prior=prior, n_elements=self.n_elements,
+                    method=self.method)
+
+    @staticmethod
+    def _row(fit) -> dict[str, Any]:
+        readings = fit.tension_readings_N
+        return {"status": "ok", "tension_nominal_N": float(fit.tension_nominal_N), **fit_row(fit.as_dict()),
+                "tension_loadcell_N": sum(readings) / len(readings) if readings else math.nan}
 
     def __call__(self, source: str) -> list[dict[str, Any]]:
-        archive = _open_archive(source, "a fit")
+        from labstand.fit.archive_fit import fit_archive, fit_frf_set
+        from labstand.io.frf_source import read_frf_source, source_kind
 
-        def work(block: str) -> dict[str, Any]:
-            fit = self.fit(source, block)
-            readings = fit.tension_readings_N
-            return {"status": "ok", **fit_row(fit.as_dict()),
-                    "tension_loadcell_N": sum(readings) / len(readings) if readings else math.nan}
+        if source_kind(source) == "archive" and self.x_m is None and self.tension_N is None:
+            from labstand.archive import SessionArchive
 
-        return _per_block(archive, source, work)
+            archive = SessionArchive.open(source)
+            blocks = [b for b in archive.blocks() if archive.completed_points(b)]
+            if not blocks:
+                raise DataFormatError(f"{source}: no block has any finished point")
+            return _per_block(blocks, lambda block: self._row(fit_archive(
+                source, block=block, estimator=self.estimator, **self._fit_options())))
+        sets = {s.name: s for s in read_frf_source(source, estimator=self.estimator).sets}
+
+        def work(name: str) -> dict[str, Any]:
+            frf_set = sets[name] if self.x_m is None else sets[name].with_positions(self.x_m)
+            return self._row(fit_frf_set(frf_set, tension_N=self.tension_N, **self._fit_options()))
+
+        return _per_block(list(sets), work)
 
 
-IDENTIFY_MODE_KEYS = ("frequency_Hz", "damping_ratio", "complexity")
-
-
-def _modes_of(ident) -> list[dict[str, Any]]:
-    return [{"mode": k + 1, "frequency_Hz": float(f), "damping_ratio": float(z), "complexity": float(c)}
-            for k, (f, z, c) in enumerate(zip(ident.frequencies_Hz, ident.damping_ratios, ident.complexity))]
+IDENTIFY_MODE_KEYS = ("frequency_Hz", "damping_ratio", "damping_resolved", "damping_ratio_upper_bound", "complexity")
 
 
 @dataclass(frozen=True)
 class IdentifyTask:
-    """Modal identification (LSCF poles, LSFD residues) of every block of an archive, or of external time data.
+    """Modal identification of every FRF set of a source, as ``labstand identify SOURCE``
+    (:func:`labstand.fit.identify.identify_source`: LSCF poles, LSFD residues, damping checked against the
+    line spacing).
 
     Attributes
     ----------
-    band_Hz : band [Hz]; default the fit's band for an archive, the whole axis above 0 Hz for time data
-    estimator : 'H1' or 'H2' (archive FRFs and recomputed time data alike)
-    max_order : highest LSCF model order of the stabilization chart
-    window, averages, drive_channel : how time data are turned into FRFs (as ``labstand reprocess``)
+    band_Hz, order, n_modes : as ``labstand identify`` (--band, --order, --modes); None: its defaults
+    estimator : 'H1' or 'H2'
+    x_m : response positions [m] for sources without geometry (``--x-mm``)
+    window, averages, drive_channel, nperseg : how time data become FRFs (None: the defaults)
     """
 
     band_Hz: tuple[float, float] | None = None
+    order: int | None = None
+    n_modes: int | None = None
     estimator: str = "H1"
-    max_order: int = 40
-    window: str = "rectangular"
+    x_m: tuple[float, ...] | None = None
+    window: str | None = None
     averages: int | None = None
     drive_channel: int | None = None
+    nperseg: int | None = None
     name: ClassVar[str] = "identify"
 
     def __post_init__(self) -> None:
         if self.band_Hz is not None:
             object.__setattr__(self, "band_Hz", tuple(float(f) for f in self.band_Hz))
+        if self.x_m is not None:
+            object.__setattr__(self, "x_m", tuple(float(x) for x in self.x_m))
         if self.estimator not in ("H1", "H2"):
             raise ConfigError("unknown estimator", key="estimator", value=self.estimator, allowed="H1, H2")
-        if int(self.max_order) < 2:
-            raise ConfigError("LSCF model order too low", key="max_order", value=self.max_order, allowed=">= 2")
 
     def options(self) -> dict[str, Any]:
-        return {"band_Hz": None if self.band_Hz is None else list(self.band_Hz), "estimator": self.estimator,
-                "max_order": int(self.max_order), "window": self.window, "averages": self.averages,
-                "drive_channel": self.drive_channel}
-
-    def _identify(self, f_Hz, H, x_m, coherence, band_Hz) -> dict[str, Any]:
-        from labstand.fit.modal_id import identify_modes
-
-        ident = identify_modes(f_Hz, H, x_m=x_m, band_Hz=band_Hz, coherence=coherence, max_order=int(self.max_order))
-        return {"status": "ok", "n_points": int(H.shape[0]), "band_low_Hz": float(band_Hz[0]),
-                "band_high_Hz": float(band_Hz[1]), **_mode_columns(_modes_of(ident), IDENTIFY_MODE_KEYS)}
+        return {"band_Hz": None if self.band_Hz is None else list(self.band_Hz), "order": self.order,
+                "n_modes": self.n_modes, "estimator": self.estimator,
+                "x_m": None if self.x_m is None else list(self.x_m), "window": self.window,
+                "averages": self.averages, "drive_channel": self.drive_channel, "nperseg": self.nperseg}
 
     def __call__(self, source: str) -> list[dict[str, Any]]:
-        import numpy as np
+        from labstand.fit.identify import identify_source
+        from labstand.io.frf_source import TimeOptions
 
-        from labstand.campaign.sources import is_archive
-
-        if is_archive(Path(source)):
-            from labstand.archive import SessionArchive
-            from labstand.fit.update import DEFAULT_BAND_HZ
-
-            archive = SessionArchive.open(source)
-
-            def work(block: str) -> dict[str, Any]:
-                m = archive.frf_matrix(block, estimator=self.estimator)
-                return self._identify(m.f_Hz, m.H, m.x_m, m.coherence, self.band_Hz or DEFAULT_BAND_HZ)
-
-            return _per_block(archive, source, work)
-        from labstand.scan.reprocess import reprocess
-
-        _, frfs = reprocess(source, estimator=self.estimator, window=self.window, averages=self.averages,
-                            drive_channel=self.drive_channel)
-        f = frfs[0].estimate.f_Hz
-        H = np.vstack([frf.estimate.H[0] for frf in frfs])
-        coherence = np.vstack([frf.estimate.coherence[0] for frf in frfs])
-        band = self.band_Hz or (float(f[f > 0][0]), float(f[-1]))
-        return [{"block": "", "tension_nominal_N": math.nan, **self._identify(f, H, None, coherence, band)}]
+        time = TimeOptions(estimator=self.estimator, window=self.window, averages=self.averages,
+                           drive_channel=self.drive_channel, nperseg=self.nperseg)
+        result = identify_source(source, band_Hz=self.band_Hz, order=self.order, n_modes=self.n_modes,
+                                 estimator=self.estimator, time=time, x_m=self.x_m)
+        notes = "; ".join(result.source.notes)
+        rows = []
+        for ident in result.sets:
+            doc = ident.as_dict()
+            modes = [{k: v for k, v in m.items() if k != "shape"} for m in doc["modes"]]
+            rows.append({"block": ident.frf_set.name, "status": "ok", "tension_nominal_N": _nominal_tension(ident.frf_set),
+                         "kind": result.source.kind, "n_points": ident.frf_set.n_responses,
+                         "band_low_Hz": float(ident.band_Hz[0]), "band_high_Hz": float(ident.band_Hz[1]),
+                         "order": int(ident.order), "df_Hz": _finite(doc["df_Hz"]), "frf": doc["frf"],
+                         "notes": notes, **_mode_columns(modes, IDENTIFY_MODE_KEYS)})
+        return rows
 
 
-def frf_file_name(source: str, block: str) -> str:
-    """A file name for the FRFs of ``source``'s ``block`` that two sources of the same name cannot share."""
+def frf_file_name(source: str) -> str:
+    """A file name for the FRFs of ``source`` that two sources of the same name cannot share."""
     digest = hashlib.sha1(str(Path(source).resolve()).encode("utf-8")).hexdigest()[:8]
-    return f"{Path(source).name}-{digest}{'-' + block if block else ''}.npz"
+    return f"{Path(source).name}-{digest}.npz"
+
+
+def consensus_peaks(peak_lists: Sequence[Sequence[float]], *, tolerance_Hz: float) -> list[float]:
+    """Resonance frequencies seen in at least half of the FRFs: peaks of all FRFs are clustered (gaps wider
+    than ``tolerance_Hz`` separate clusters) and each cluster holding peaks of >= half the FRFs gives its
+    median frequency [Hz]."""
+    tagged = sorted((f, i) for i, peaks in enumerate(peak_lists) for f in peaks)
+    clusters: list[list[tuple[float, int]]] = []
+    for f, i in tagged:
+        if clusters and f - clusters[-1][-1][0] <= tolerance_Hz:
+            clusters[-1].append((f, i))
+        else:
+            clusters.append([(f, i)])
+    need = max(1, math.ceil(len(peak_lists) / 2))
+    out = []
+    for cluster in clusters:
+        if len({i for _, i in cluster}) >= need:
+            freqs = sorted(f for f, _ in cluster)
+            n = len(freqs)
+            out.append(freqs[n // 2] if n % 2 else 0.5 * (freqs[n // 2 - 1] + freqs[n // 2]))
+    return out
 
 
 @dataclass(frozen=True)
 class ReprocessTask:
-    """FRFs again from raw time data (``labstand reprocess``): per block the FRF count, line spacing,
-    coherence over the band and the resonance peaks of the RMS FRF; optionally the FRFs as ``.npz`` files.
+    """FRFs again from raw time data, as ``labstand reprocess SOURCE``
+    (:func:`labstand.scan.reprocess.reprocess_source`), summarised per block: the FRF count, line spacing,
+    lowest coherence over the band, and the resonance peaks that at least half of the block's FRFs show.
 
     Attributes
     ----------
-    estimator, window, averages, drive_channel, nperseg : as ``labstand reprocess``
-    band_Hz : band of the coherence summary and the peaks [Hz] (default the whole axis)
-    prominence_dB, min_rel_level_dB : peak criteria
-    frf_dir : folder (shared by the workers) where each block's FRFs are written; None writes nothing
+    estimator, window, averages, drive_channel, nperseg, band_Hz, prominence_dB, min_rel_level_dB :
+        as ``labstand reprocess`` (None: its defaults; the band: the session's gate band on archives)
+    frf_dir : folder (shared by the workers) where each source's recomputed FRFs are written (.npz, one file
+        per source); None writes nothing
     """
 
     estimator: str = "H1"
-    window: str = "rectangular"
+    window: str | None = None
     averages: int | None = None
     drive_channel: int | None = None
     nperseg: int | None = None
@@ -325,54 +347,50 @@ class ReprocessTask:
                 "prominence_dB": self.prominence_dB, "min_rel_level_dB": self.min_rel_level_dB,
                 "frf_dir": self.frf_dir}
 
-    def _summary(self, source: str, block: str, frfs: list) -> dict[str, Any]:
-        import numpy as np
-
+    def _write(self, source: str, frfs: Sequence[Any]) -> str:
         from labstand.archive.atomic import write_atomic
         from labstand.scan.reprocess import write_frfs
-        from labstand.signals.reprocess import find_frf_peaks
 
-        est = frfs[0].estimate
-        f = est.f_Hz
-        H = np.vstack([frf.estimate.H[0] for frf in frfs])
-        coherence = np.vstack([frf.estimate.coherence[0] for frf in frfs])
-        lo, hi = self.band_Hz or (float(f[0]), float(f[-1]))
-        band = (f >= lo) & (f <= hi) & np.all(np.isfinite(H), axis=0)
-        with np.errstate(invalid="ignore"):
-            rms = np.sqrt(np.nanmean(np.abs(H) ** 2, axis=0))
-        peaks = find_frf_peaks(f, rms, prominence_dB=self.prominence_dB, min_rel_level_dB=self.min_rel_level_dB,
-                               f_min_Hz=lo, f_max_Hz=hi, coherence=coherence.mean(axis=0))
-        row = {"status": "ok", "n_frfs": len(frfs), "n_averages": int(est.n_averages), "df_Hz": float(est.df_Hz),
-               "f_max_Hz": float(f[-1]), "estimator": est.estimator, "window": est.window.text,
-               "coherence_median": float(np.median(coherence[:, band])) if band.any() else math.nan,
-               "coherence_min": float(np.min(coherence[:, band])) if band.any() else math.nan,
-               "n_peaks": len(peaks), "peaks_Hz": _json_list([p.f_Hz for p in peaks]), "frf_file": ""}
-        if self.frf_dir is not None:
-            target = Path(self.frf_dir) / frf_file_name(source, block)
+        target = Path(self.frf_dir) / frf_file_name(source)  # type: ignore[arg-type]
 
-            def writer(tmp: Path) -> None:
-                # numpy appends .npz to any other name, so write beside the temporary name and move it there
-                write_frfs(tmp.with_suffix(".npz"), frfs).rename(tmp)
+        def writer(tmp: Path) -> None:
+            # numpy appends .npz to any other name, so write beside the temporary name and move it there
+            write_frfs(tmp.with_suffix(".npz"), list(frfs)).rename(tmp)
 
-            write_atomic(target, writer)
-            row["frf_file"] = str(target)
-        return row
+        write_atomic(target, writer)
+        return str(target)
 
     def __call__(self, source: str) -> list[dict[str, Any]]:
-        from labstand.scan.reprocess import reprocess
+        from labstand.scan.reprocess import reprocess_source
 
-        kind, frfs = reprocess(source, estimator=self.estimator, window=self.window, averages=self.averages,
-                               drive_channel=self.drive_channel, nperseg=self.nperseg)
-        if kind != "archive":
-            return [{"block": "", "tension_nominal_N": math.nan, **self._summary(source, "", frfs)}]
-        from labstand.archive import SessionArchive
+        result = reprocess_source(source, estimator=self.estimator, window=self.window, averages=self.averages,
+                                  drive_channel=self.drive_channel, nperseg=self.nperseg, band_Hz=self.band_Hz,
+                                  prominence_dB=self.prominence_dB, min_rel_level_dB=self.min_rel_level_dB)
+        frf_file = self._write(source, result.frfs) if self.frf_dir is not None and result.frfs else ""
+        by_block: dict[str, list[dict[str, Any]]] = {}
+        for row in result.rows:
+            by_block.setdefault(row.get("block") or "", []).append(row)
+        tension = {}
+        if result.kind == "archive":
+            from labstand.archive import SessionArchive
 
-        archive = SessionArchive.open(source)
-        by_block: dict[str, list] = {}
-        for frf in frfs:
-            by_block.setdefault(frf.block, []).append(frf)
-        return [{"block": block, "tension_nominal_N": float(archive.plan.tension_of(block)),
-                 **self._summary(source, block, group)} for block, group in by_block.items()]
+            plan = SessionArchive.open(source).plan
+            tension = {b: float(plan.tension_of(b)) for b in by_block}
+        band = result.band_Hz
+        out = []
+        for block, rows in by_block.items():
+            coherences = [r["min_coherence"] for r in rows if r.get("min_coherence") is not None]
+            averages = [r["n_averages"] for r in rows if r.get("n_averages") is not None]
+            peaks = consensus_peaks([[p["f_Hz"] for p in r["peaks"]] for r in rows], tolerance_Hz=2 * result.df_Hz)
+            out.append({"block": block, "status": "ok", "tension_nominal_N": tension.get(block, math.nan),
+                        "kind": result.kind, "n_frfs": len(rows), "n_averages": min(averages) if averages else None,
+                        "df_Hz": float(result.df_Hz), "estimator": result.estimator or "", "window": result.window or "",
+                        "band_low_Hz": math.nan if band is None else float(band[0]),
+                        "band_high_Hz": math.nan if band is None else float(band[1]),
+                        "coherence_min": min(coherences) if coherences else math.nan,
+                        "n_peaks": len(peaks), "peaks_Hz": _json_list(peaks), "frf_file": frf_file,
+                        "notes": "; ".join(result.notes)})
+        return out
 
 
 TASKS: dict[str, type] = {"fit": FitTask, "identify": IdentifyTask, "reprocess": ReprocessTask}

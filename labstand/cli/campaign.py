@@ -16,9 +16,10 @@ from labstand.errors import ConfigError
 TASK_NAMES = ("identify", "fit", "reprocess")
 #: Which task each task-specific option belongs to (the common ones: --band, --estimator).
 TASK_OPTIONS: dict[str, tuple[str, ...]] = {
-    "free": ("fit",), "tension_prior": ("fit",), "elements": ("fit",), "method": ("fit",),
-    "max_order": ("identify",), "window": ("identify", "reprocess"), "averages": ("identify", "reprocess"),
-    "drive_channel": ("identify", "reprocess"), "nperseg": ("reprocess",), "frf_dir": ("reprocess",),
+    "free": ("fit",), "tension_prior": ("fit",), "elements": ("fit",), "method": ("fit",), "tension_N": ("fit",),
+    "x_mm": ("fit", "identify"), "order": ("identify",), "modes": ("identify",),
+    "window": ("identify", "reprocess"), "averages": ("identify", "reprocess"),
+    "drive_channel": ("identify", "reprocess"), "nperseg": ("identify", "reprocess"), "frf_dir": ("reprocess",),
 }
 MAX_ROWS_SHOWN = 40
 
@@ -47,20 +48,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "without pyarrow, in the current folder)")
     p.add_argument("--retry-failed", action="store_true", help="run again the sources whose rows in --out failed")
     _engine_options(p)
-    opts = p.add_argument_group("analysis options (as in labstand fit / reprocess)")
-    add_band_option(opts, "band [Hz] (fit and identify on archives: 5 325; reprocess: the whole axis)")
+    opts = p.add_argument_group("analysis options (as in labstand fit / identify / reprocess)")
+    add_band_option(opts, "band [Hz] (default as the command: fit 5 325; identify and reprocess the gate band)")
     opts.add_argument("--estimator", choices=("H1", "H2"), default="H1")
     opts.add_argument("--free", default=None, help="fit: comma-separated parameters (labstand fit --help)")
     opts.add_argument("--tension-prior", default=None, metavar="loadcell|MEAN,STD", help="fit: prior on tension [N]")
+    opts.add_argument("--tension", type=finite_float, default=None, dest="tension_N", metavar="N",
+                      help="fit: nominal tension to start from [N] (default: each source's own)")
     opts.add_argument("--elements", type=positive_int, default=None, help="fit: model elements (128)")
     opts.add_argument("--method", choices=("direct", "modal"), default=None, help="fit: model FRF method (direct)")
-    opts.add_argument("--max-order", type=positive_int, default=None, help="identify: highest LSCF order (40)")
-    opts.add_argument("--window", default=None, help="identify/reprocess of time data: window (rectangular)")
+    opts.add_argument("--x-mm", metavar="X1,X2,…", dest="x_mm", default=None,
+                      help="fit/identify: response positions [mm] of sources without geometry (the same for all)")
+    opts.add_argument("--order", type=positive_int, default=None, help="identify: highest LSCF model order")
+    opts.add_argument("--modes", type=positive_int, default=None, help="identify: keep the K strongest modes")
+    opts.add_argument("--window", default=None, help="identify/reprocess of time data: window")
     opts.add_argument("--averages", type=positive_int, default=None, help="identify/reprocess: first N bursts")
-    opts.add_argument("--drive-channel", type=int, default=None, help="identify/reprocess of UFF: drive channel")
-    opts.add_argument("--nperseg", type=positive_int, default=None, help="reprocess: Welch segment length")
+    opts.add_argument("--drive-channel", type=int, default=None, help="identify/reprocess: drive channel of UFF data")
+    opts.add_argument("--nperseg", type=positive_int, default=None, help="identify/reprocess: Welch segment length")
     opts.add_argument("--frf-dir", metavar="DIR", default=None,
-                      help="reprocess: write each block's FRFs there as .npz (a folder every worker can write)")
+                      help="reprocess: write each source's FRFs there as .npz (a folder every worker can write)")
     p.set_defaults(func=cmd_campaign)
 
     s = add_command(
@@ -105,25 +111,28 @@ def _task(args: argparse.Namespace):
 
     for option, tasks in TASK_OPTIONS.items():
         if getattr(args, option) is not None and args.task not in tasks:
-            flag = "--" + option.replace("_", "-")
+            flag = {"tension_N": "--tension"}.get(option, "--" + option.replace("_", "-"))
             raise ConfigError(f"{flag} does not apply to --do {args.task}", key=flag,
                               allowed=f"--do {' or '.join(tasks)}")
     band = check_band(args.band)
+    from labstand.cli.identify import parse_x_mm
+
+    x_m = parse_x_mm(args.x_mm)
     if args.task == "fit":
         from labstand.cli.fit import _prior
         prior = _prior(args.tension_prior)
         if prior is not None and prior != "loadcell":
             prior = (prior.mean_N, prior.std_N)
         return task_named("fit", free=args.free, band_Hz=band, estimator=args.estimator, tension_prior=prior,
-                          n_elements=args.elements, method=args.method or "direct")
-    common = {k: getattr(args, k) for k in ("window", "averages", "drive_channel") if getattr(args, k) is not None}
+                          n_elements=args.elements, method=args.method or "direct", x_m=x_m,
+                          tension_N=args.tension_N)
+    time = {k: getattr(args, k) for k in ("window", "averages", "drive_channel", "nperseg")}
     if args.task == "identify":
-        return task_named("identify", band_Hz=band, estimator=args.estimator, max_order=args.max_order or 40,
-                          **common)
+        return task_named("identify", band_Hz=band, order=args.order, n_modes=args.modes, estimator=args.estimator,
+                          x_m=x_m, **time)
     if args.frf_dir is not None:
         checked_path(args.frf_dir, key="--frf-dir", kind="dir")
-    return task_named("reprocess", band_Hz=band, estimator=args.estimator, nperseg=args.nperseg,
-                      frf_dir=args.frf_dir, **common)
+    return task_named("reprocess", band_Hz=band, estimator=args.estimator, frf_dir=args.frf_dir, **time)
 
 
 def _cell(value: Any, fmt: str = ".6g") -> str:
@@ -141,8 +150,8 @@ def _row_text(task, row: dict[str, Any]) -> str:
     if task.name == "identify":
         k = int(row.get("n_modes") or 0)
         return "modes " + ", ".join(f"{_cell(row.get(f'mode{i}_frequency_Hz'), '.2f')} Hz" for i in range(1, k + 1))
-    return (f"{_cell(row.get('n_frfs'))} FRFs, {_cell(row.get('df_Hz'))} Hz lines, median coherence "
-            f"{_cell(row.get('coherence_median'), '.3f')}, peaks {row.get('peaks_Hz')}")
+    return (f"{_cell(row.get('n_frfs'))} FRFs, {_cell(row.get('df_Hz'))} Hz lines, lowest coherence "
+            f"{_cell(row.get('coherence_min'), '.3f')}, peaks {row.get('peaks_Hz')} Hz")
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:

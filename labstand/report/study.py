@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from labstand.report.plots import STATUS_COLORS, _figure, save
+from labstand.report.plots import STATUS_COLORS, _figure
+from labstand.report.render import png_bytes
 
 #: (column, label with unit) of the histograms, per study.
 HISTOGRAMS: dict[str, tuple[tuple[str, str], ...]] = {
@@ -75,6 +76,9 @@ def study_figure(table, study: str, parameters: Sequence[str], *, units: Mapping
 def write_study_figure(path: str | Path, table, study: str, parameters: Sequence[str], *,
                        units: Mapping[str, str], nominal: Mapping[str, float], title: str) -> Path:
     """:func:`study_figure` written as PNG to ``path``."""
+    from labstand.archive.atomic import write_bytes_atomic
+
     path = Path(path)
-    save(study_figure(table, study, parameters, units=units, nominal=nominal, title=title), path.parent, path.name)
+    write_bytes_atomic(path, png_bytes(study_figure(table, study, parameters, units=units, nominal=nominal,
+                                                    title=title)))
     return path
