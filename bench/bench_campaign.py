@@ -6,7 +6,8 @@ The archives are 20 dry-run-like simulated sessions, each with its own truth and
 (``sessions/simulated_campaign.py``: 20 points, 10 bursts); they are built once into ``--archives`` and
 reused. Measured in this one run, on this machine:
 
-- wall time of ``labstand.campaign.run(archives, 'fit')`` with ``workers=1`` (a plain loop, no Dask) and
+- wall time (best of ``--repeat`` rounds, the variants alternating within a round) of
+  ``labstand.campaign.run(archives, 'fit')`` with ``workers=1`` (a plain loop, no Dask) and
   with ``workers=2`` (a LocalCluster started by the call: what ``labstand campaign --workers 2`` pays), and on
   an already running, warmed 2-worker cluster (what a notebook with its own Client pays); the speed-ups; and
   whether both give the same rows;
@@ -22,6 +23,7 @@ as the cores were free.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import tempfile
@@ -56,6 +58,7 @@ def main() -> int:
     parser.add_argument("--count", type=int, default=20, help="archives to fit (20)")
     parser.add_argument("--samples", type=int, default=40, help="plants of the study (40)")
     parser.add_argument("--noop-sources", type=int, default=200, help="sources of the overhead run (200)")
+    parser.add_argument("--repeat", type=int, default=2, help="rounds of the fit timings; the best counts (2)")
     args = parser.parse_args()
 
     from labstand.campaign import RUN_COLUMNS, run
@@ -76,11 +79,22 @@ def main() -> int:
         out = fn()
         return time.perf_counter() - start, out
 
-    t_serial, serial = timed(lambda: run(archives, "fit", workers=1))
-    t_cold, cold = timed(lambda: run(archives, "fit", workers=2))
+    # the variants alternate within each round and the best round counts (bench/_timing.py's rule), so a
+    # load that comes and goes on a shared machine hits them alike
+    best = {"serial": math.inf, "cold": math.inf, "warm": math.inf}
+    tables = {}
+    for _ in range(args.repeat):
+        for variant in ("serial", "cold"):
+            seconds, tables[variant] = timed(lambda: run(archives, "fit", workers=1 if variant == "serial" else 2))
+            best[variant] = min(best[variant], seconds)
+        with local_cluster(2) as client:
+            client.run(lambda: bool(__import__("labstand.fit.archive_fit")))   # the workers' imports, untimed
+            seconds, tables["warm"] = timed(lambda: run(archives, "fit", client=client))
+            best["warm"] = min(best["warm"], seconds)
+    t_serial, t_cold, t_warm = best["serial"], best["cold"], best["warm"]
+    serial, cold, warm = tables["serial"], tables["cold"], tables["warm"]
     with local_cluster(2) as client:
-        client.run(lambda: bool(__import__("labstand.fit.archive_fit")))   # the workers' imports, before timing
-        t_warm, warm = timed(lambda: run(archives, "fit", client=client))
+        client.run(lambda: bool(__import__("labstand.fit.archive_fit")))
         with tempfile.TemporaryDirectory() as tmp:
             for i in range(args.noop_sources):
                 (Path(tmp) / f"s{i:04d}.npz").touch()

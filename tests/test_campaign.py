@@ -92,7 +92,7 @@ def _result(df: pd.DataFrame) -> pd.DataFrame:
 
 def test_the_api_on_a_given_client_equals_the_serial_reference(archives, corrupt, client):
     sources = [archives[0].parent, corrupt]          # a folder of archives, and one archive
-    task = IdentifyTask(order=24)
+    task = IdentifyTask(order=16)
     on_cluster = run(sources, task, client=client)
     serial = run(sources, task, workers=1)
     pd.testing.assert_frame_equal(_result(on_cluster), _result(serial))

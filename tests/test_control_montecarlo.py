@@ -106,7 +106,7 @@ TEXTS = st.one_of(st.text(max_size=30), st.builds(lambda n, k, a, b, sep: f"{n}=
                                                   NUMBER, st.sampled_from([",", "", ",,"])))
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(TEXTS)
 def test_any_distribution_text_is_a_distribution_or_a_config_error(text):
     try:

@@ -21,7 +21,7 @@ import hashlib
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, ClassVar, Protocol
 
@@ -112,6 +112,26 @@ def fit_row(document: Mapping[str, Any]) -> dict[str, Any]:
     return row
 
 
+class _TaskOptions:
+    """``options()`` of a task dataclass: its fields as JSON data (tuples as lists)."""
+
+    def options(self) -> dict[str, Any]:
+        return {f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v
+                for f in fields(self)}  # type: ignore[arg-type]
+
+    def _coerce(self, *names: str) -> None:
+        """Optional sequences of numbers as tuples of floats (so options and pickles are canonical)."""
+        for name in names:
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, tuple(float(v) for v in value))
+
+    def _check_estimator(self) -> None:
+        if getattr(self, "estimator") not in ("H1", "H2"):
+            raise ConfigError("unknown estimator", key="estimator", value=getattr(self, "estimator"),
+                              allowed="H1, H2")
+
+
 def _per_block(names: Sequence[str], work) -> list[dict[str, Any]]:
     """``work(name) -> row`` for every block (set) name; a block that raises is a failed row."""
     rows = []
@@ -130,7 +150,7 @@ def _nominal_tension(frf_set) -> float:
 
 
 @dataclass(frozen=True)
-class FitTask:
+class FitTask(_TaskOptions):
     """FE model updating of every block of a source, as ``labstand fit SOURCE`` does it for one block:
     an archive block by :func:`labstand.fit.fit_archive`; FRFs from a file (UFF/CSV/npz, or time data), or
     an archive with ``x_m``/``tension_N`` given, by :func:`labstand.fit.archive_fit.fit_frf_set`.
@@ -164,10 +184,8 @@ class FitTask:
         object.__setattr__(self, "free", parse_free(self.free or DEFAULT_FREE))
         object.__setattr__(self, "band_Hz", tuple(float(f) for f in (self.band_Hz or DEFAULT_BAND_HZ)))
         object.__setattr__(self, "n_elements", int(self.n_elements or DEFAULT_ELEMENTS))
-        if self.x_m is not None:
-            object.__setattr__(self, "x_m", tuple(float(x) for x in self.x_m))
-        if self.estimator not in ("H1", "H2"):
-            raise ConfigError("unknown estimator", key="estimator", value=self.estimator, allowed="H1, H2")
+        self._coerce("x_m")
+        self._check_estimator()
         if self.method not in ("direct", "modal"):
             raise ConfigError("unknown model FRF method", key="method", value=self.method, allowed="direct, modal")
         prior = self.tension_prior
@@ -177,12 +195,6 @@ class FitTask:
                 raise ConfigError("tension prior must be a finite mean and a positive std [N]", key="tension_prior",
                                   value=prior)
             object.__setattr__(self, "tension_prior", (mean, std))
-
-    def options(self) -> dict[str, Any]:
-        return {"free": list(self.free), "band_Hz": list(self.band_Hz), "estimator": self.estimator,
-                "tension_prior": list(self.tension_prior) if isinstance(self.tension_prior, tuple)
-                else self.tension_prior, "n_elements": self.n_elements, "method": self.method,
-                "x_m": None if self.x_m is None else list(self.x_m), "tension_N": self.tension_N}
 
     def _fit_options(self) -> dict[str, Any]:
         from labstand.fit.update import TensionPrior
@@ -223,7 +235,7 @@ IDENTIFY_MODE_KEYS = ("frequency_Hz", "damping_ratio", "damping_resolved", "damp
 
 
 @dataclass(frozen=True)
-class IdentifyTask:
+class IdentifyTask(_TaskOptions):
     """Modal identification of every FRF set of a source, as ``labstand identify SOURCE``
     (:func:`labstand.fit.identify.identify_source`: LSCF poles, LSFD residues, damping checked against the
     line spacing).
@@ -248,18 +260,8 @@ class IdentifyTask:
     name: ClassVar[str] = "identify"
 
     def __post_init__(self) -> None:
-        if self.band_Hz is not None:
-            object.__setattr__(self, "band_Hz", tuple(float(f) for f in self.band_Hz))
-        if self.x_m is not None:
-            object.__setattr__(self, "x_m", tuple(float(x) for x in self.x_m))
-        if self.estimator not in ("H1", "H2"):
-            raise ConfigError("unknown estimator", key="estimator", value=self.estimator, allowed="H1, H2")
-
-    def options(self) -> dict[str, Any]:
-        return {"band_Hz": None if self.band_Hz is None else list(self.band_Hz), "order": self.order,
-                "n_modes": self.n_modes, "estimator": self.estimator,
-                "x_m": None if self.x_m is None else list(self.x_m), "window": self.window,
-                "averages": self.averages, "drive_channel": self.drive_channel, "nperseg": self.nperseg}
+        self._coerce("band_Hz", "x_m")
+        self._check_estimator()
 
     def __call__(self, source: str) -> list[dict[str, Any]]:
         from labstand.fit.identify import identify_source
@@ -310,7 +312,7 @@ def consensus_peaks(peak_lists: Sequence[Sequence[float]], *, tolerance_Hz: floa
 
 
 @dataclass(frozen=True)
-class ReprocessTask:
+class ReprocessTask(_TaskOptions):
     """FRFs again from raw time data, as ``labstand reprocess SOURCE``
     (:func:`labstand.scan.reprocess.reprocess_source`), summarised per block: the FRF count, line spacing,
     lowest coherence over the band, and the resonance peaks that at least half of the block's FRFs show.
@@ -335,17 +337,10 @@ class ReprocessTask:
     name: ClassVar[str] = "reprocess"
 
     def __post_init__(self) -> None:
-        if self.band_Hz is not None:
-            object.__setattr__(self, "band_Hz", tuple(float(f) for f in self.band_Hz))
+        self._coerce("band_Hz")
+        self._check_estimator()
         if self.frf_dir is not None:
             object.__setattr__(self, "frf_dir", str(Path(self.frf_dir).resolve()))
-
-    def options(self) -> dict[str, Any]:
-        return {"estimator": self.estimator, "window": self.window, "averages": self.averages,
-                "drive_channel": self.drive_channel, "nperseg": self.nperseg,
-                "band_Hz": None if self.band_Hz is None else list(self.band_Hz),
-                "prominence_dB": self.prominence_dB, "min_rel_level_dB": self.min_rel_level_dB,
-                "frf_dir": self.frf_dir}
 
     def _write(self, source: str, frfs: Sequence[Any]) -> str:
         from labstand.archive.atomic import write_atomic
