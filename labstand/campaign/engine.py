@@ -125,13 +125,18 @@ def _import_distributed():
     return distributed
 
 
+def dask_log_level() -> int:
+    """Dask's own chatter (scheduler started, worker registered; a cancelled task on Ctrl-C, a worker that
+    takes more than 4 s to stop on a busy machine) only with -vv; its errors always."""
+    return logging.DEBUG if logging.getLogger().isEnabledFor(logging.DEBUG) else logging.ERROR
+
+
 @contextlib.contextmanager
 def quiet_dask_logs() -> Iterator[None]:
-    """Dask's own INFO chatter (scheduler started, worker registered, comm closed ...) only with -vv."""
+    """The ``distributed`` loggers of this process at :func:`dask_log_level` within the block."""
     logger = logging.getLogger("distributed")
     previous = logger.level
-    if not logging.getLogger().isEnabledFor(logging.DEBUG):
-        logger.setLevel(logging.WARNING)
+    logger.setLevel(dask_log_level())
     try:
         yield
     finally:
@@ -151,7 +156,7 @@ def local_cluster(n_workers: int) -> Iterator[Any]:
     with quiet_dask_logs(), dask.config.set(env):
         with distributed.LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
                                       host="127.0.0.1", dashboard_address=":0",
-                                      silence_logs=logging.WARNING) as cluster:
+                                      silence_logs=dask_log_level()) as cluster:
             with distributed.Client(cluster) as client:
                 yield client
 
