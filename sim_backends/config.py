@@ -40,6 +40,9 @@ class FaultScript:
         Vibrometer: the k-th burst of the world has a laser dropout of ``dropout_burst_s``.
     dropout_burst_s : float
         Length of the scripted dropout, s.
+    late_clock_at_sample : int or None
+        DAQ: the k-th sample clock of closed loops (counted over every loop since the rig opened) is
+        reported late, as a real single-point loop that missed its deadline (the watchdog stops it).
     """
 
     timeout_at_call: int | None = None
@@ -50,6 +53,7 @@ class FaultScript:
     overrange_bursts: int = 1
     dropout_at_burst: int | None = None
     dropout_burst_s: float = 0.2
+    late_clock_at_sample: int | None = None
 
 
 @dataclass(frozen=True)
@@ -124,6 +128,7 @@ class AmplifierConfig:
 
     ``output_limit_V`` is where the output physically clips; the safety budget also uses the bimorph
     rating. ``monitor_noise_V_per_rtHz`` is white noise at the monitor output, V/√Hz.
+    ``allow_missing_limits`` comes from the rig's ``[rig]`` table: without it every budget limit is required.
     """
 
     gain: float = 50.0
@@ -136,6 +141,7 @@ class AmplifierConfig:
     monitor_tolerance: float = 0.05
     zero_tolerance_V: float = 1e-3
     monitor_noise_V_per_rtHz: float = 1e-7
+    allow_missing_limits: bool = False
     faults: FaultScript = field(default_factory=FaultScript)
 
 

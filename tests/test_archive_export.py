@@ -150,17 +150,18 @@ def test_csv_export(archive, tmp_path, form):
     point = make_point(2, status="retried")
     np.testing.assert_array_equal(values[:, 0], point.frf.f_Hz)
     if form == "reim":
-        col = header.index("p002_H1_re_m_per_s_per_V")
+        col = header.index("point_3_H1_re_m_per_s_per_V")
         np.testing.assert_array_equal(values[:, col] + 1j * values[:, col + 1], point.frf.H1)
     else:
-        col = header.index("p002_H1_mag_m_per_s_per_V")
+        col = header.index("point_3_H1_mag_m_per_s_per_V")
         np.testing.assert_allclose(values[:, col] * np.exp(1j * values[:, col + 1]), point.frf.H1, rtol=1e-14)
-    np.testing.assert_array_equal(values[:, header.index("p002_coherence")], point.frf.coherence)
-    assert "p001_coherence" not in header  # failed point left out of the FRF table
+    np.testing.assert_array_equal(values[:, header.index("point_3_coherence")], point.frf.coherence)
+    assert "point_2_coherence" not in header  # failed point left out of the FRF table (1-based: point 2)
     with open(files[-1], newline="") as fh:
         table = list(csv.DictReader(fh))
-    assert [(r["block"], r["point_index"], r["status"]) for r in table] == [
-        ("T10p50N", "0", "ok"), ("T10p50N", "1", "failed"), ("T10p50N", "2", "retried"), ("T6p90N", "3", "ok")]
+    assert [(r["block"], r["point"], r["point_index"], r["status"]) for r in table] == [
+        ("T10p50N", "1", "0", "ok"), ("T10p50N", "2", "1", "failed"), ("T10p50N", "3", "2", "retried"),
+        ("T6p90N", "4", "3", "ok")]
     assert float(table[2]["tension_after_N"]) == point.tension_after_N
     assert table[2]["retries"] == "1"
 

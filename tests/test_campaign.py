@@ -22,7 +22,7 @@ import pandas as pd
 import psutil
 import pytest
 
-from labstand.campaign import IdentifyTask, ReprocessTask, RUN_COLUMNS, execute, expand_sources, read_table, run
+from labstand.campaign import FitTask, IdentifyTask, ReprocessTask, RUN_COLUMNS, execute, expand_sources, read_table, run
 from labstand.campaign.table import ResultStore, frame, options_text, write_table
 from labstand.cli import main
 from labstand.errors import ConfigError
@@ -61,11 +61,12 @@ def archives(tmp_path_factory) -> list[Path]:
 
 @pytest.fixture(scope="module")
 def corrupt(archives, tmp_path_factory) -> Path:
-    """An archive whose first point file was cut short (a disk that filled up while it was copied)."""
+    """An archive whose session.json was cut short (a disk that filled up while it was copied): nothing in
+    it can be read. (A damaged point file alone is skipped and named: see test_a_damaged_point_...)"""
     bad = tmp_path_factory.mktemp("corrupt") / "corrupt_archive"
     shutil.copytree(archives[0], bad)
-    point = sorted(bad.glob("blocks/*/point_000.h5"))[0]
-    point.write_bytes(point.read_bytes()[:4000])
+    manifest = bad / "session.json"
+    manifest.write_bytes(manifest.read_bytes()[:2000])
     return bad
 
 
@@ -178,7 +179,7 @@ def test_a_killed_fit_campaign_resumes_with_the_rest_and_gives_the_rows_of_singl
     rows = {r["source"]: r for r in doc["rows"]}
     assert sorted(rows) == sorted(str(Path(s).resolve()) for s in sources)       # each source once
     bad = rows[str(corrupt.resolve())]
-    assert bad["status"] == "failed" and bad["error_type"] == "DataFormatError" and "point_000.h5" in bad["error"]
+    assert bad["status"] == "failed" and bad["error_type"] == "DataFormatError" and "session.json" in bad["error"]
     for archive in archives:
         single = _json(capsys, ["fit", str(archive), *CHEAP_FIT, "--json"])
         row = rows[str(archive.resolve())]
@@ -187,6 +188,7 @@ def test_a_killed_fit_campaign_resumes_with_the_rest_and_gives_the_rows_of_singl
             assert (row[name], row[f"{name}_std"], row[f"{name}_at_bound"]) == (p["value"], p["std"], p["at_bound"])
         assert json.loads(row["modes"]) == single["modes"]
         assert row["residual_rms"] == single["residual"]["rms"] and row["n_points"] == single["n_points"]
+        assert row["n_skipped_points"] == len(single["skipped_points"]) == 0
         assert row["tension_N_low95"] < row["tension_N"] < row["tension_N_high95"]
     table = read_table(out)
     assert len(table) == 4 and table["worker"].nunique() >= 2                  # both runs wrote rows
@@ -271,3 +273,15 @@ def test_an_unreadable_time_file_is_a_failed_row(tmp_path):
     np.save(bad, np.zeros(4))
     df = run([bad], ReprocessTask(), workers=1)
     assert df["status"].tolist() == ["failed"] and df["error_type"][0] == "DataFormatError" and "bad.npy" in df["error"][0]
+
+
+def test_a_damaged_point_file_is_left_out_and_named_in_an_ok_row(archives, tmp_path):
+    """As ``labstand fit`` does since the archive checks every point file's SHA-256: the fit runs on the
+    other points and the row says which point (1-based) it left out."""
+    damaged = tmp_path / "damaged_point"
+    shutil.copytree(archives[1], damaged)
+    point = sorted(damaged.glob("blocks/*/point_002.h5"))[0]
+    point.write_bytes(point.read_bytes()[:4000])
+    row = run([damaged], FitTask(free="tension", method="modal", n_elements=32), workers=1).iloc[0]
+    assert row["status"] == "ok" and row["n_points"] == 5
+    assert (row["n_skipped_points"], json.loads(row["skipped_points"])) == (1, [3])

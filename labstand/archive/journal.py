@@ -26,6 +26,9 @@ EVENT_KINDS: tuple[str, ...] = (
     "resume",         # the archive was reopened to continue
     "session_end",    # the archive was closed with a status
     "note",           # anything else an operator or program wants on the record
+    "control_design", # a closed-loop session's controller for a block was designed and stored
+    "control_test",   # a closed-loop test file was written
+    "watchdog",       # the closed loop's watchdog stopped a test (0 V written); fields say why
 )
 
 
@@ -86,6 +89,8 @@ def read_events(path: Path) -> list[dict[str, Any]]:
     except FileNotFoundError:
         raise DataFormatError(f"{path}: the event journal is missing; this is not a complete labstand "
                               f"archive (expected events.jsonl beside session.json)") from None
+    except OSError as exc:
+        raise DataFormatError(f"{path}: the event journal cannot be read ({exc})") from exc
     lines = data.split(b"\n")
     events = []
     for number, raw in enumerate(lines, start=1):
@@ -94,7 +99,7 @@ def read_events(path: Path) -> list[dict[str, Any]]:
         last = number == len(lines)  # no newline after it: the writer was cut off mid-line
         try:
             event = json.loads(raw)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
             if last:
                 log.warning("%s: ignoring truncated last line %d", path, number)
                 continue

@@ -2,19 +2,20 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import functools
 import math
 import os
 import socket
-import sys
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from labstand import __version__
+from labstand import progress as labstand_progress
 from labstand.campaign.engine import open_engine
 from labstand.campaign.sources import expand_sources
 from labstand.campaign.table import CHECKPOINT_S, ResultStore, frame, options_text
@@ -28,7 +29,8 @@ def run_source(task: Task, source: str) -> list[dict[str, Any]]:
     Never raises for a bad source: its failure is one row with the error. This is what a worker runs."""
     start = time.perf_counter()
     try:
-        rows = list(task(source))
+        with labstand_progress.enabled(False):   # a worker's own bars (fit, reprocess) would garble the campaign's
+            rows = list(task(source))
         if not rows:
             raise DataFormatError(f"{source}: {task.name} found nothing to do")
     except Exception as exc:  # noqa: BLE001 - a failing source is a row with its error
@@ -48,22 +50,23 @@ def lost_source(task: Task, source: str, exc: BaseException) -> list[dict[str, A
              "task_options": options_text(task.options()), "labstand_version": __version__}]
 
 
-class CampaignProgress:
-    """Tasks done / failed with the rate and ETA, on stderr (tqdm: one redrawn line on a terminal)."""
+@contextlib.contextmanager
+def campaign_progress(total: int, *, unit: str = "source", enabled: bool = True) -> Iterator[Callable[[str, bool], None]]:
+    """The project's progress bar (:mod:`labstand.progress`) over the tasks: done / failed, rate and ETA.
 
-    def __init__(self, total: int, *, unit: str = "source", enabled: bool = True) -> None:
-        from tqdm import tqdm
+    Yields ``done(label, ok)``, called once per finished task. ``enabled`` False (the CLI's --quiet, the
+    API's default) draws nothing."""
+    with labstand_progress.enabled(enabled), labstand_progress.bar(total=int(total), desc="campaign",
+                                                                   unit=unit) as meter:
+        failed = 0
 
-        self.failed = 0
-        self._bar = tqdm(total=int(total), unit=unit, disable=not enabled, dynamic_ncols=True, file=sys.stderr)
+        def done(label: str, ok: bool) -> None:
+            nonlocal failed
+            failed += not ok
+            meter.set_postfix_str(f"{failed} failed, last: {label}{'' if ok else ' FAILED'}", refresh=False)
+            meter.update(1)
 
-    def done(self, label: str, ok: bool) -> None:
-        self.failed += not ok
-        self._bar.set_postfix_str(f"{self.failed} failed, last: {label}{'' if ok else ' FAILED'}", refresh=False)
-        self._bar.update(1)
-
-    def close(self) -> None:
-        self._bar.close()
+        yield done
 
 
 @dataclass(frozen=True)
@@ -114,17 +117,14 @@ def execute(sources: Iterable[str | os.PathLike[str]], task: Task | str, client:
                 if announce:
                     announce(f"{task.name}: {len(todo)} source(s) to run on {engine_text}"
                              + (f", {len(paths) - len(todo)} finished before" if len(todo) < len(paths) else ""))
-                bar = CampaignProgress(len(todo), enabled=progress)
-                try:
+                with campaign_progress(len(todo), enabled=progress) as done:
                     for index, outcome in engine.map_unordered(functools.partial(run_source, task), todo):
                         source = todo[index]
                         result = lost_source(task, source, outcome) if isinstance(outcome, BaseException) else outcome
                         rows[source] = result
                         if store:
                             store.add(source, result)
-                        bar.done(Path(source).name, all(r.get("status") == "ok" for r in result))
-                finally:
-                    bar.close()
+                        done(Path(source).name, all(r.get("status") == "ok" for r in result))
         table = store.frame() if store else frame(r for rs in rows.values() for r in rs)
     finally:
         if store:

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from labstand.campaign.engine import open_engine
-from labstand.campaign.runner import CampaignProgress
+from labstand.campaign.runner import campaign_progress
 from labstand.campaign.sources import is_archive
 from labstand.campaign.table import frame, read_table, table_format, write_table
 from labstand.campaign.tasks import FitTask, failure, fit_row
@@ -124,16 +124,13 @@ def run_study(study: str, prior: ParameterPrior, config: StudyConfig, *, samples
     with open_engine(client=client, workers=workers, scheduler=scheduler) as engine:
         size = int(chunk) if chunk else max(1, min(MAX_CHUNK, math.ceil(int(samples) / (4 * engine.n_workers))))
         parts = chunks(study, nominal, values, component, size=size, redesign=redesign)
-        bar = CampaignProgress(len(parts), enabled=progress, unit="chunk")
-        try:
+        with campaign_progress(len(parts), enabled=progress, unit="chunk") as done:
             for index, outcome in engine.map_unordered(evaluate_chunk, parts):
                 if isinstance(outcome, BaseException):   # the worker died: every sample of the chunk failed
                     outcome = [{"sample": s, "fit_row": c, **dict(v), **failure(outcome)}
                                for s, c, v in parts[index].samples]
                 rows += outcome
-                bar.done(f"chunk {index + 1}", all(r["status"] == "ok" for r in outcome))
-        finally:
-            bar.close()
+                done(f"chunk {index + 1}", all(r["status"] == "ok" for r in outcome))
         description = engine.description
     elapsed = time.perf_counter() - t0
     table = frame(rows).sort_values("sample", ignore_index=True)

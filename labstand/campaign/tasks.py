@@ -108,6 +108,8 @@ def fit_row(document: Mapping[str, Any]) -> dict[str, Any]:
                 "residual_rms": _finite(residual.get("rms")), "sigma": _finite(residual.get("sigma")),
                 "n_lines": residual.get("n_lines"), "polarity_flipped": bool(document.get("polarity_flipped")),
                 "fit_elapsed_s": _finite(document.get("elapsed_s"))})
+    skipped = [d["point"] for d in document.get("skipped_points", [])]   # damaged point files left out, 1-based
+    row.update({"n_skipped_points": len(skipped), "skipped_points": _json_list(skipped)})
     row.update(_mode_columns(document.get("modes", []), FIT_MODE_KEYS))
     return row
 
@@ -376,7 +378,7 @@ class ReprocessTask(_TaskOptions):
         for block, rows in by_block.items():
             coherences = [r["min_coherence"] for r in rows if r.get("min_coherence") is not None]
             averages = [r["n_averages"] for r in rows if r.get("n_averages") is not None]
-            peaks = consensus_peaks([[p["f_Hz"] for p in r["peaks"]] for r in rows], tolerance_Hz=2 * result.df_Hz)
+            peaks = consensus_peaks([[p["frequency_Hz"] for p in r["peaks"]] for r in rows], tolerance_Hz=2 * result.df_Hz)
             out.append({"block": block, "status": "ok", "tension_nominal_N": tension.get(block, math.nan),
                         "kind": result.kind, "n_frfs": len(rows), "n_averages": min(averages) if averages else None,
                         "df_Hz": float(result.df_Hz), "estimator": result.estimator or "", "window": result.window or "",

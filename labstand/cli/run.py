@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
-from labstand.cli.common import (add_band_option, add_command, check_band, checked_path, emit_json, positive_int)
+from labstand.cli.common import (add_band_option, add_command, add_visa_library_option, check_band, checked_path,
+                                 emit_json, error_document, one_line, positive_int)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -31,6 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--live-serve", metavar="PORT", nargs="?", const=0, type=_port,
                      help="also serve the live page on http://127.0.0.1:PORT (loopback only; default any free "
                           "port); implies --live")
+    add_visa_library_option(run)
     run.set_defaults(func=run_command)
 
     rep = add_command(
@@ -116,31 +119,46 @@ def run_command(args: argparse.Namespace) -> int:
     if args.plan:
         if session is None:
             raise ConfigError("--plan needs a SESSION file", key="--plan")
-        print(session.plan.describe())
-        return 0
+        return _plan(args, session)
+    from labstand.scan.interrupt import ignore_stop_signals
+
     live = _LiveRun(args) if args.live or args.live_serve is not None else None
     subscribers = [] if live is None else [live.page, live]
     try:
         result = run_session(session, out=args.out, resume=args.resume, assume_tension=args.assume_tension,
-                             progress=not args.quiet, subscribers=subscribers)
+                             progress=not args.quiet, subscribers=subscribers,
+                             allowed_visa_libraries=args.allow_visa_library)
     except KeyboardInterrupt as exc:
-        if live is not None:
-            live.close(None)
-        print("labstand run: interrupted; the drive is at 0 V and the finished points are archived"
-              + _resume_hint(exc), file=sys.stderr)
+        ignore_stop_signals()  # a further Ctrl-C must not cut the resume hint short
+        live_page = None if live is None else live.close(None)
+        what = getattr(exc, "signal_name", "SIGINT")
+        print(f"labstand run: interrupted{'' if what == 'SIGINT' else f' by {what}'}; the drive is at 0 V and "
+              f"the finished points are archived" + _resume_hint(exc), file=sys.stderr)
+        _emit_interrupted(args, exc, live_page)
         return 130
     except BaseException as exc:
-        if live is not None:
-            live.close(None)
+        live_page = None if live is None else live.close(None)
         hint = _resume_hint(exc)
         if hint and isinstance(exc, LabstandError):
             print(f"labstand run: stopped, the drive is at 0 V{hint}", file=sys.stderr)
+            if args.json and _emit_interrupted(args, exc, live_page):
+                print(f"labstand run: error: {one_line(exc)}", file=sys.stderr)
+                return 1
         raise
-    report = None if args.no_report else _build_report(result.archive)
+    try:
+        report = None if args.no_report else _build_report(result.archive)
+    except KeyboardInterrupt:
+        ignore_stop_signals()
+        if live is not None:
+            live.close(None)
+        print(f"labstand run: interrupted while writing the report; the measurement is complete in "
+              f"{result.archive}; write the report with: labstand report {result.archive}", file=sys.stderr)
+        return 130
     live_page = None if live is None else live.close(report)
     if args.json:
         out = result.as_json()
         out["report"] = None if report is None else str(report)
+        out["error"] = None
         out["live"] = None if live_page is None else str(live_page)
         emit_json(args, out)
     else:
@@ -149,6 +167,36 @@ def run_command(args: argparse.Namespace) -> int:
             print(f"report: {report}")
         if live_page is not None:
             print(f"live page: {live_page}")
+    return 0
+
+
+def _plan(args: argparse.Namespace, session) -> int:
+    """``run --plan``: the plan and every check that needs no hardware; exit 1 on the first problem."""
+    from labstand.scan.offline import check_offline
+
+    if args.out:
+        checked_path(args.out, key="--out", must_exist=False, kind="dir")
+    report = check_offline(session, output_dir=args.out, allowed_visa_libraries=args.allow_visa_library)
+    # a closed-loop session measures at its sensor point only: its own plan says what it will do
+    described = session.plan.describe() if session.control is None else (
+        f"{session.control.describe()}\n  estimated rig time: {report.estimated_duration_s / 60:.1f} min "
+        f"({len(session.control.tests()) * len(session.plan.tensions_N)} tests if none is repeated)")
+    if not report.ok:
+        if not args.json:
+            print(described)
+            print(report.describe())
+        raise report.error()
+    if args.json:
+        control = session.control
+        emit_json(args, {"session": str(session.path), "rig": str(session.rig_path), "ok": report.ok,
+                         "plan": session.plan.as_dict(),
+                         "control": None if control is None else
+                         {**control.as_table(), "tests": [t.as_dict() for t in control.tests()]},
+                         "checks": [c.as_dict() for c in report.checks],
+                         "estimated_duration_s": report.estimated_duration_s}, command="run.plan")
+    else:
+        print(described)
+        print(report.describe())
     return 0
 
 
@@ -168,9 +216,25 @@ def _build_report(archive_dir) -> Path | None:
         return None
 
 
-def _resume_hint(exc: BaseException) -> str:
+def _emit_interrupted(args: argparse.Namespace, exc: BaseException, live_page: Path | None) -> bool:
+    """Under --json, the summary of a run that stopped (what is archived, and why it stopped), so a
+    script learns as much from an interrupted run as from a finished one. False if there is no archive."""
     directory = getattr(exc, "archive_dir", None)
-    return f"; continue with: labstand run --resume {directory}" if directory is not None else ""
+    if not args.json or directory is None:
+        return False
+    from labstand.scan.runner import stopped_result
+
+    out = stopped_result(directory).as_json()
+    out["report"] = None
+    out["live"] = None if live_page is None else str(live_page)
+    out["error"] = error_document(exc, command="run")["error"]
+    emit_json(args, out)
+    return True
+
+
+def _resume_hint(exc: BaseException) -> str:
+    command = getattr(exc, "resume_command", None)
+    return f"; continue with: {command}" if command else ""
 
 
 def reprocess_command(args: argparse.Namespace) -> int:
@@ -193,7 +257,7 @@ def reprocess_command(args: argparse.Namespace) -> int:
     for note in result.notes:
         print(f"  {note}")
     for row in result.rows:
-        peaks = ", ".join(f"{p['f_Hz']:g} Hz" + ("" if p["coherence"] is None else f" (coh {p['coherence']:.3f})")
+        peaks = ", ".join(f"{p['frequency_Hz']:g} Hz" + ("" if p["coherence"] is None else f" (coh {p['coherence']:.3f})")
                           for p in row["peaks"]) or "none"
         where = "" if row["x_mm"] is None else f" x = {row['x_mm']:.1f} mm"
         coh = row["coherence_note"] or ("min coherence —" if row["min_coherence"] is None else

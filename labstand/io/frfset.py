@@ -53,7 +53,7 @@ class FrfDof:
     Attributes
     ----------
     label : str
-        How the source names it (``'p007'``, ``'Point12:+Z'``, ``'velocity'`` ...).
+        How the source names it (``'point 8'``, ``'Point12:+Z'``, ``'velocity'`` ...).
     node : int or None
         Node number in the geometry (UFF), None when the source has none.
     direction : int

@@ -4,7 +4,8 @@ Sections, in order: header (what, when, simulated or real, instruments, configur
 seed, journal); per tension block the FRFs of all points (paper Figure 5), measurement against the
 FE model at x = 8.4 cm and at a chosen point (Figure 6), measured against FE mode shapes with MAC
 (Figures 7/8); the frequency table over the tension sweep (Table 2); tension readings over the
-session; point status and quality; the LQR design when :mod:`labstand.control` offers one.
+session; point status and quality; the LQR design when :mod:`labstand.control` offers one. A closed-loop
+session's archive gets its own section instead of the scan's (:mod:`labstand.report.closed_loop_section`).
 Parts whose inputs are absent get a visible note instead of a figure; nothing here raises on
 missing data except an archive that cannot be opened at all.
 """
@@ -24,6 +25,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from labstand import progress
 from labstand.archive import ArchiveError, FrfMatrix, SessionArchive
 from labstand.archive.frames import gate_metric, gate_threshold
 from labstand.archive.session import stack_frfs
@@ -32,6 +34,7 @@ from labstand.fit.modal_id import plot_stabilization
 from labstand.model import StripModel
 from labstand.model.paper import paper_frequencies
 from labstand.report import modal, optional, plots
+from labstand.report.closed_loop_section import add_closed_loop_section, is_closed_loop
 from labstand.report.control_section import add_control_section
 from labstand.report.page import Fragment, Page, Table, fragment_of
 from labstand.report.render import Renderer
@@ -84,7 +87,13 @@ def _header(page: Page, archive: SessionArchive) -> None:
     events = archive.events()
     page.heading("Session")
     n_done = {b: len(archive.completed_points(b)) for b in archive.blocks()}
-    mode = "SIMULATED rig (no hardware)" if meta.simulated else "real instruments"
+    if meta.simulated is True:
+        mode, simulated = "SIMULATED rig (no hardware)", "yes"
+    elif meta.simulated is False:
+        mode, simulated = "real instruments", "no"
+    else:  # a mixed rig: say which roles were simulated, the data are only partly measured
+        roles = ", ".join(meta.simulated_roles) or "some roles"
+        mode, simulated = f"MIXED rig: simulated {roles}, the other roles real", f"mixed ({roles})"
     page.paragraph(f"Scanning-vibrometer modal test of the tensioned Kapton strip driven by the PZT bimorph: "
                    f"{len(meta.plan.x_m)} planned points × {len(meta.plan.tensions_N)} tension block(s), "
                    f"{mode}.")
@@ -94,7 +103,7 @@ def _header(page: Page, archive: SessionArchive) -> None:
         ("archive", str(archive.directory)),
         ("started (UTC)", meta.created_utc.isoformat(timespec="seconds")),
         ("session status", archive.status),
-        ("simulated", "yes" if meta.simulated else "no"),
+        ("simulated", simulated),
         ("seed", _fmt(meta.seed)),
         ("planned points x [mm] (point 1, 2, …)", ", ".join(f"{1e3 * x:.1f}" for x in meta.plan.x_m)),
         ("tension blocks", ", ".join(f"{b} ({t:g} N): {n_done[b]}/{len(meta.plan.x_m)} points"
@@ -463,6 +472,10 @@ def _status_section(page: Page, archive: SessionArchive, renderer: Renderer) -> 
             metric_label=f"{'%g-quantile' % quantile if quantile else 'min'} coherence [1]"),
             f"The quality gate's metric per point of {block} ({gate_text}), coloured by status; dashed: the gate's "
             "threshold.")
+    damaged = archive.damaged_points()
+    if damaged:
+        page.note("Damaged point files, left out of every figure and table above: " + "; ".join(
+            f"{d.block} point {d.point_index + 1} ({d.path.name}): {d.reason}" for d in damaged))
     if not any_point:
         page.note("No point has been measured in this session.")
 
@@ -507,29 +520,52 @@ def build_report(archive_dir: str | os.PathLike[str], out_dir: str | os.PathLike
     out = Path(out_dir) if out_dir is not None else Path(archive_dir) / "report"
     out.mkdir(parents=True, exist_ok=True)
     page = Page(title=f"labstand session report: {Path(archive_dir).resolve().name}")
-    with Renderer(workers) as renderer:
+    blocks = list(archive.blocks())
+    closed_loop = is_closed_loop(archive)
+    # one step per block section, one per block's fit and model comparison, one for the figures
+    steps = 1 if closed_loop else 2 * len(blocks) + 1
+    with progress.bar(total=steps, desc="report", unit="part") as meter, Renderer(workers) as renderer:
+        if closed_loop:
+            # a closed-loop session measures no scan points: its own section instead of the scan's
+            meter.set_postfix_str("closed loop")
+            _header(page, archive)
+            add_closed_loop_section(page, archive, renderer)
+            path = page.write(out / REPORT_FILE)
+            meter.update()
+            return path
         # the slow jobs first, so that the workers run them while this process draws up the rest
-        blocks = [b for b in archive.blocks()]
         fits = {b: renderer.submit(optional.fit_block, archive.directory, b) if fit_model and
                 archive.point_summaries(b) else None for b in blocks}
         control = renderer.submit(control_fragment, archive.directory, n_elements)
         _header(page, archive)
         deferred = []
         for block in blocks:
+            meter.set_postfix_str(block)
             d = _block_section(page, archive, block, renderer, point_x_m=point_x_m, estimator=estimator,
                                n_elements=n_elements, f_max_Hz=f_max_Hz, fit=fits[block])
             if d is not None:
                 deferred.append(d)
+            meter.update()
         sweep_slot: Future = Future()
         page.fragment(sweep_slot)
         _tension_section(page, archive, renderer)
         _status_section(page, archive, renderer)
         page.fragment(control)
-        results = [r for r in (_finish_block(archive, d, renderer, n_elements) for d in deferred) if r is not None]
+        results = []
+        for d in deferred:
+            meter.set_postfix_str(f"{d.block}: fit and model" if d.fit is not None else f"{d.block}: model")
+            result = _finish_block(archive, d, renderer, n_elements)
+            if result is not None:
+                results.append(result)
+            meter.update()
+        meter.update(len(blocks) - len(deferred))  # blocks without points have nothing to finish
         sweep = Page(title="")
         _sweep_section(sweep, results, archive.metadata.session_config, renderer)
         sweep_slot.set_result(fragment_of(sweep))
-        return page.write(out / REPORT_FILE)
+        meter.set_postfix_str("figures")
+        path = page.write(out / REPORT_FILE)
+        meter.update()
+        return path
 
 
 def control_fragment(archive_dir: Path, n_elements: int) -> Fragment:

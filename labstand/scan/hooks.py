@@ -219,10 +219,13 @@ class RunEmitter:
         return {"points_done": self.progress.done, "points_total": self.progress.total,
                 "eta_s": self.progress.eta_s()}
 
-    def start(self, *, archive: Any, session_name: str, simulated: bool, resumed: bool, plan: Any,
-              session_config: Mapping[str, Any], rig_config: Mapping[str, Any], seed: int | None) -> None:
-        self._emit("start", archive=str(archive), session_name=session_name, simulated=bool(simulated),
-                   resumed=bool(resumed), seed=seed, x_m=list(plan.x_m), tensions_N=list(plan.tensions_N),
+    def start(self, *, archive: Any, session_name: str, simulated: bool | str, resumed: bool, plan: Any,
+              session_config: Mapping[str, Any], rig_config: Mapping[str, Any], seed: int | None,
+              simulated_roles: Iterable[str] = ()) -> None:
+        # simulated: True, False or "mixed" (then simulated_roles says which), as the archive records it
+        self._emit("start", archive=str(archive), session_name=session_name, simulated=simulated,
+                   simulated_roles=list(simulated_roles), resumed=bool(resumed), seed=seed, x_m=list(plan.x_m),
+                   tensions_N=list(plan.tensions_N),
                    blocks=[block_name(t) for t in plan.tensions_N], band_Hz=list(plan.quality.band_Hz),
                    f_stop_Hz=float(plan.excitation.f_stop_Hz), max_attempts=plan.quality.max_retries + 1,
                    estimated_duration_s=float(plan.estimated_duration_s()),
