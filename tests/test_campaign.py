@@ -8,6 +8,7 @@ tests/test_acceptance_sim_fit.py). Every cluster started here is closed, and no 
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import shutil
@@ -268,11 +269,24 @@ def test_sources_expand_globs_and_folders_once_each(archives, corrupt, tmp_path)
         expand_sources([empty])
 
 
-def test_an_unreadable_time_file_is_a_failed_row(tmp_path):
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_an_unreadable_time_file_is_a_failed_row_and_the_progress_line_counts_it(tmp_path, monkeypatch):
     bad = tmp_path / "bad.npy"
     np.save(bad, np.zeros(4))
-    df = run([bad], ReprocessTask(), workers=1)
+    terminal = _Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    df = run([bad], ReprocessTask(), workers=1, progress=True)
     assert df["status"].tolist() == ["failed"] and df["error_type"][0] == "DataFormatError" and "bad.npy" in df["error"][0]
+    drawn = terminal.getvalue()
+    assert "campaign" in drawn and "1 failed, last: bad.npy FAILED" in drawn
+    quiet = _Terminal()
+    monkeypatch.setattr(sys, "stderr", quiet)
+    run([bad], ReprocessTask(), workers=1)                  # the API draws nothing unless asked
+    assert quiet.getvalue() == ""
 
 
 def test_a_damaged_point_file_is_left_out_and_named_in_an_ok_row(archives, tmp_path):
