@@ -59,15 +59,60 @@ def plan_averages(details: Mapping[str, Any]) -> int | None:
     return None
 
 
+#: Floor on the noise of a point's mean reading [N] (a meter's display resolution).
+MIN_READING_STD_N = 1e-3
+
+
+def point_tension_N(attrs: Mapping[str, Any]) -> float:
+    """Mean of the load-cell readings around the bursts of the point's FRF (its selected attempt's, when
+    the attributes have them) [N]; NaN if none."""
+    values = [attrs.get(f"selected_{k}", attrs.get(k)) for k in ("tension_before_N", "tension_after_N")]
+    values = [float(v) for v in values if isinstance(v, (int, float)) and math.isfinite(v)]
+    return float(np.mean(values)) if values else math.nan
+
+
+def reading_noise_N(attrs_list) -> float:
+    """Noise of a point's mean of two readings [N], from the scatter of after - before (robust: MAD)."""
+    diffs = []
+    for attrs in attrs_list:
+        before = attrs.get("selected_tension_before_N", attrs.get("tension_before_N"))
+        after = attrs.get("selected_tension_after_N", attrs.get("tension_after_N"))
+        if all(isinstance(v, (int, float)) and math.isfinite(v) for v in (before, after)):
+            diffs.append(float(after) - float(before))
+    if len(diffs) < 3:
+        return MIN_READING_STD_N
+    d = np.asarray(diffs)
+    # one reading has sigma = 1.4826 MAD(d) / sqrt(2); the mean of two, half of 1.4826 MAD(d)
+    return max(0.5 * 1.4826 * float(np.median(np.abs(d - np.median(d)))), MIN_READING_STD_N)
+
+
+def scan_flag(attrs: Mapping[str, Any]) -> str | None:
+    """The reason the scan flagged a point it kept (block consistency), or None."""
+    try:
+        quality = json.loads(attrs.get("quality_json") or "{}")
+    except (TypeError, ValueError):
+        return None
+    if quality.get("tension_consistent") is False:
+        return str(attrs.get("reason") or "tension departs from the block's running median")
+    return None
+
+
+def measurement_order(attrs_list) -> np.ndarray:
+    """Rank of each point in measuring order (by start time, then index)."""
+    keys = [str(a.get("started_utc", "")) + f"{int(a['point_index']):06d}" for a in attrs_list]
+    return np.argsort(np.argsort(keys)).astype(float)
+
+
 def archive_frf_set(archive: "SessionArchive", block: str, *, estimator: str = "H1",
                     include_failed: bool = False) -> FrfSet:
     """The FRFs of one block (velocity per volt of the FRF's reference) as an :class:`FrfSet`.
 
     ``metadata`` carries what a fit needs: ``block``, ``tension_nominal_N``, ``reference`` (one of
     ``labstand.archive.FRF_REFERENCES``), ``rig_config``, ``tension_readings_N``, ``n_averages``,
-    ``point_indices`` and ``statuses``; and what an analysis should say of an archive that stopped early:
-    ``planned_points``, ``missing_points`` (1-based numbers of the planned points not finished) and
-    ``archive_status``.
+    ``point_indices`` and ``statuses``; per point ``point_tensions_N`` (its own load-cell tension),
+    ``point_order`` (measuring order) and ``scan_flags`` (the scan's flag or None), and ``reading_noise_N``;
+    and what an analysis should say of an archive that stopped early: ``planned_points``, ``missing_points``
+    (1-based numbers of the planned points not finished) and ``archive_status``.
 
     Raises
     ------
@@ -103,6 +148,10 @@ def archive_frf_set(archive: "SessionArchive", block: str, *, estimator: str = "
                   "tension_readings_N": readings, "n_averages": plan_averages(archive.plan.details),
                   "default_band_Hz": default_band_Hz(archive),
                   "point_indices": tuple(indices), "statuses": tuple(str(a["status"]) for a, _ in pairs),
+                  "point_tensions_N": tuple(point_tension_N(a) for a, _ in pairs),
+                  "point_order": tuple(measurement_order([a for a, _ in pairs])),
+                  "scan_flags": tuple(scan_flag(a) for a, _ in pairs),
+                  "reading_noise_N": reading_noise_N([a for a, _ in pairs]),
                   "planned_points": len(archive.plan.x_m), "missing_points": missing, "archive_status": archive.status,
                   "simulated": archive.metadata.simulated})
 

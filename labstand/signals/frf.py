@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-import scipy.fft
 
 from labstand.errors import ConfigError, LabstandError
 from labstand.signals.windows import WindowSpec, amplitude_correction, energy_correction
@@ -194,13 +193,17 @@ def _segments(a: np.ndarray, nperseg: int, step: int) -> np.ndarray:
 
 
 def _spectra(a: np.ndarray, w: np.ndarray, nperseg: int, step: int, n_fft: int,
-             detrend: str) -> np.ndarray:
+             detrend: str, *, light: bool = False) -> np.ndarray:
     seg = _segments(a, nperseg, step)
     if detrend == "constant":
         seg = seg - seg.mean(axis=-1, keepdims=True)
         seg *= w
     else:
         seg = seg * w
+    if light:  # numpy's FFT: no import of scipy.fft (~0.2 s) for a caller that needs a few transforms
+        return np.fft.rfft(seg, n=n_fft, axis=-1)
+    import scipy.fft  # here, not at import: the measurement needs it, a model fit does not
+
     return scipy.fft.rfft(seg, n=n_fft, axis=-1, workers=-1)
 
 
@@ -210,6 +213,39 @@ def _onesided_density_scale(w: np.ndarray, fs_Hz: float, n_fft: int, n_freq: int
     if n_fft % 2 == 0:
         scale[-1] /= 2.0
     return scale
+
+
+@dataclass(frozen=True)
+class RecordSpectra:
+    """Raw spectral sums of each record (summed over its segments), before averaging over records.
+
+    ``S_ff`` (n_records, n_freq), ``S_xx`` and ``S_fx`` (n_records, n_channels, n_freq): the sums of
+    :func:`estimate_frf` kept per record, so that estimates over any selection (or resampling) of
+    records are ``H1 = sum S_fx / sum S_ff`` and ``H2 = sum S_xx / conj(sum S_fx)``.
+    """
+
+    f_Hz: np.ndarray
+    S_ff: np.ndarray
+    S_xx: np.ndarray
+    S_fx: np.ndarray
+
+
+def record_spectra(drive: np.ndarray, response: np.ndarray, fs_Hz: float, *,
+                   window: WindowSpec | str = "rectangular", detrend: Detrend = "constant") -> RecordSpectra:
+    """Per-record spectral sums with one segment per record, as :func:`estimate_frf` forms them.
+
+    Parameters are those of :func:`estimate_frf` (no Welch segmenting: bursts are records).
+    """
+    if not (math.isfinite(fs_Hz) and fs_Hz > 0.0):
+        raise ConfigError("sample rate must be positive", key="fs_Hz", value=fs_Hz, allowed="> 0 Hz")
+    spec = WindowSpec.parse(window)
+    f, x = _as_records(drive, response)
+    n = f.shape[1]
+    w_drive, w_resp = spec.arrays(n)
+    F = _spectra(f, w_drive, n, n, n, detrend, light=True)[:, 0]            # (R, K)
+    X = _spectra(x, w_resp, n, n, n, detrend, light=True)[:, :, 0]          # (R, C, K)
+    return RecordSpectra(f_Hz=np.fft.rfftfreq(n, 1.0 / fs_Hz), S_ff=F.real ** 2 + F.imag ** 2,
+                         S_xx=X.real ** 2 + X.imag ** 2, S_fx=F.conj()[:, None, :] * X)
 
 
 def estimate_frf(drive: np.ndarray, response: np.ndarray, fs_Hz: float, *,
@@ -318,7 +354,7 @@ def estimate_frf(drive: np.ndarray, response: np.ndarray, fs_Hz: float, *,
     logger.debug("FRF: %d records x %d segments, %d channels, nperseg %d, window %s",
                  n_records, n_segments, n_channels, seg_len, spec.text)
     return FRFEstimate(
-        f_Hz=scipy.fft.rfftfreq(fft_len, 1.0 / fs_Hz), H1=H1, H2=H2, coherence=coherence,
+        f_Hz=np.fft.rfftfreq(fft_len, 1.0 / fs_Hz), H1=H1, H2=H2, coherence=coherence,
         G_ff=G_ff, G_xx=G_xx, n_averages=n_avg, n_records=n_records, window=spec, fs_Hz=float(fs_Hz),
         n_fft=fft_len, nperseg=seg_len, noverlap=overlap, detrend=detrend,
         added_decay_rate_1_per_s=spec.decay_rate_1_per_s(seg_len, fs_Hz),
