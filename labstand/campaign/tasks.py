@@ -30,7 +30,7 @@ from labstand.errors import ConfigError, DataFormatError
 #: Normal quantile of a two-sided 95 % interval.
 Z95 = 1.959963984540054
 #: Keys under which a fit's parameter may carry its own 95 % interval ([low, high]); else value +- 1.96 std.
-INTERVAL_KEYS: tuple[str, ...] = ("interval_95", "ci_95", "interval95", "ci95")
+INTERVAL_KEYS: tuple[str, ...] = ("interval_95",)   # the bootstrap interval of `labstand fit --json`
 
 
 class Task(Protocol):
@@ -79,7 +79,9 @@ def parameter_interval(name: str, parameter: Mapping[str, Any]) -> tuple[float, 
     for key in INTERVAL_KEYS:
         given = parameter.get(key)
         if isinstance(given, Sequence) and not isinstance(given, str) and len(given) == 2:
-            return _finite(given[0]), _finite(given[1])
+            low, high = _finite(given[0]), _finite(given[1])
+            if math.isfinite(low) and math.isfinite(high):   # a fit without bootstrap gives [null, null]
+                return low, high
     from labstand.fit.parameters import PARAMETERS
 
     value, std = _finite(parameter.get("value")), _finite(parameter.get("std"))
@@ -102,7 +104,9 @@ def fit_row(document: Mapping[str, Any]) -> dict[str, Any]:
     for name, p in document.get("parameters", {}).items():
         low, high = parameter_interval(name, p)
         row.update({name: _finite(p.get("value")), f"{name}_std": _finite(p.get("std")),
-                    f"{name}_low95": low, f"{name}_high95": high, f"{name}_at_bound": bool(p.get("at_bound"))})
+                    f"{name}_low95": low, f"{name}_high95": high, f"{name}_at_bound": bool(p.get("at_bound")),
+                    f"{name}_std_model_form": _finite(p.get("std_model_form")),
+                    f"{name}_identifiable": bool(p.get("identifiable", True))})
     residual = document.get("residual", {})
     row.update({"residual_rms_initial": _finite(residual.get("rms_initial")),
                 "residual_rms": _finite(residual.get("rms")), "sigma": _finite(residual.get("sigma")),
@@ -164,7 +168,9 @@ class FitTask(_TaskOptions):
     estimator : 'H1' or 'H2'
     tension_prior : None, 'loadcell' or (mean_N, std_N)
     n_elements : model elements while fitting; None: the fit's default
-    method : 'direct' or 'modal' model FRFs
+    method : model FRFs: 'direct' (the only method; kept for old scripts, as ``labstand fit --method``)
+    bootstrap : bootstrap replicates for the 95 % intervals (0: none, intervals from the std); None: the
+        fit's default, as ``labstand fit``
     x_m : response positions [m] for files without geometry (the same for every source; ``--x-mm``)
     tension_N : nominal tension the fit starts from [N] (default: each source's own)
     """
@@ -177,6 +183,7 @@ class FitTask(_TaskOptions):
     method: str = "direct"
     x_m: tuple[float, ...] | None = None
     tension_N: float | None = None
+    bootstrap: int | None = None
     name: ClassVar[str] = "fit"
 
     def __post_init__(self) -> None:
@@ -188,8 +195,13 @@ class FitTask(_TaskOptions):
         object.__setattr__(self, "n_elements", int(self.n_elements or DEFAULT_ELEMENTS))
         self._coerce("x_m")
         self._check_estimator()
-        if self.method not in ("direct", "modal"):
-            raise ConfigError("unknown model FRF method", key="method", value=self.method, allowed="direct, modal")
+        if self.method != "direct":
+            raise ConfigError("unknown model FRF method", key="method", value=self.method, allowed="direct")
+        if self.bootstrap is not None:
+            if int(self.bootstrap) != self.bootstrap or self.bootstrap < 0:
+                raise ConfigError("bootstrap replicates must be a whole number >= 0", key="bootstrap",
+                                  value=self.bootstrap, allowed="0, 1, 2, ...")
+            object.__setattr__(self, "bootstrap", int(self.bootstrap))
         prior = self.tension_prior
         if prior is not None and prior != "loadcell":
             mean, std = (float(v) for v in prior)  # type: ignore[union-attr]
@@ -202,8 +214,9 @@ class FitTask(_TaskOptions):
         from labstand.fit.update import TensionPrior
 
         prior = TensionPrior(*self.tension_prior) if isinstance(self.tension_prior, tuple) else self.tension_prior
+        bootstrap = {} if self.bootstrap is None else {"bootstrap": self.bootstrap}
         return dict(free=self.free, band_Hz=self.band_Hz, tension_prior=prior, n_elements=self.n_elements,
-                    method=self.method)
+                    method=self.method, **bootstrap)
 
     @staticmethod
     def _row(fit) -> dict[str, Any]:

@@ -10,13 +10,14 @@ from pathlib import Path
 from typing import Any
 
 from labstand.cli.common import (add_band_option, add_command, check_band, checked_path, emit_json, finite_float,
-                                 positive_int)
+                                 nonnegative_int, positive_int)
 from labstand.errors import ConfigError
 
 TASK_NAMES = ("identify", "fit", "reprocess")
 #: Which task each task-specific option belongs to (the common ones: --band, --estimator).
 TASK_OPTIONS: dict[str, tuple[str, ...]] = {
-    "free": ("fit",), "tension_prior": ("fit",), "elements": ("fit",), "method": ("fit",), "tension_N": ("fit",),
+    "free": ("fit",), "tension_prior": ("fit",), "elements": ("fit",), "method": ("fit",), "bootstrap": ("fit",),
+    "tension_N": ("fit",),
     "x_mm": ("fit", "identify"), "order": ("identify",), "modes": ("identify",),
     "window": ("identify", "reprocess"), "averages": ("identify", "reprocess"),
     "drive_channel": ("identify", "reprocess"), "nperseg": ("identify", "reprocess"), "frf_dir": ("reprocess",),
@@ -56,7 +57,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     opts.add_argument("--tension", type=finite_float, default=None, dest="tension_N", metavar="N",
                       help="fit: nominal tension to start from [N] (default: each source's own)")
     opts.add_argument("--elements", type=positive_int, default=None, help="fit: model elements (128)")
-    opts.add_argument("--method", choices=("direct", "modal"), default=None, help="fit: model FRF method (direct)")
+    opts.add_argument("--method", choices=("direct",), default=None, help="fit: model FRF method (direct, the only one)")
+    opts.add_argument("--bootstrap", type=nonnegative_int, default=None, metavar="N",
+                      help="fit: bootstrap replicates for the 95 %% intervals (0: none; default as labstand fit)")
     opts.add_argument("--x-mm", metavar="X1,X2,…", dest="x_mm", default=None,
                       help="fit/identify: response positions [mm] of sources without geometry (the same for all)")
     opts.add_argument("--order", type=positive_int, default=None, help="identify: highest LSCF model order")
@@ -124,8 +127,8 @@ def _task(args: argparse.Namespace):
         if prior is not None and prior != "loadcell":
             prior = (prior.mean_N, prior.std_N)
         return task_named("fit", free=args.free, band_Hz=band, estimator=args.estimator, tension_prior=prior,
-                          n_elements=args.elements, method=args.method or "direct", x_m=x_m,
-                          tension_N=args.tension_N)
+                          n_elements=args.elements, method=args.method or "direct", bootstrap=args.bootstrap,
+                          x_m=x_m, tension_N=args.tension_N)
     time = {k: getattr(args, k) for k in ("window", "averages", "drive_channel", "nperseg")}
     if args.task == "identify":
         return task_named("identify", band_Hz=band, order=args.order, n_modes=args.modes, estimator=args.estimator,
