@@ -40,6 +40,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("labstand.cli.archive", "export a session archive's FRFs to UFF 58 (with geometry) or CSV"),
     "identify": ("labstand.cli.identify", "modal parameters of an archive, UFF/CSV/npz FRFs or time data"),
     "fit": ("labstand.cli.fit", "fit the FE model to FRFs (archive, UFF, CSV, npz) or to a frequency table"),
+    "campaign": ("labstand.cli.campaign", "one analysis over many archives or data files, in parallel (Dask)"),
+    "study": ("labstand.cli.campaign", "Monte-Carlo robustness of the LQR design or sensor choice to fitted parameters"),
     "report": ("labstand.cli.report", "write the HTML report of an archive, external FRFs or time data"),
     "lqr": ("labstand.cli.control", "LQR design for the bimorph, closed-loop simulation, LQG, sensors"),
     "model": ("labstand.cli.model", "natural frequencies and damping of the strip model"),
