@@ -31,6 +31,7 @@ import scipy.linalg as sl
 from scipy.optimize import linear_sum_assignment
 
 from labstand.errors import ConfigError
+from labstand.model.assembly import sine_projection
 from labstand.model.strip import StripModel
 
 log = logging.getLogger(__name__)
@@ -187,7 +188,8 @@ def gain_on(design: LqrDesign, nominal: StripModel, plant: StripModel) -> np.nda
     another patch position has other knots (the mesh is graded toward the patch edges), so the same
     integrals are taken exactly on its basis: Gauss quadrature on the union of both meshes' break points,
     where every integrand is a polynomial of degree 6 (rhoA_nom is constant between the nominal's break
-    points). On an identical mesh this is ``design.gain_full`` itself.
+    points), and the air's added mass the same way (its local part as rhoA, its sine part through each
+    basis's sine projections). On an identical mesh this is ``design.gain_full`` itself.
     """
     mesh_n, mesh_p = nominal.matrices.mesh, plant.matrices.mesh
     if np.array_equal(mesh_n.knots, mesh_p.knots) and nominal.n_dof == plant.n_dof:
@@ -205,8 +207,17 @@ def cross_gain(design: LqrDesign, nominal: StripModel, plant: StripModel) -> np.
     gx, gw = np.polynomial.legendre.leggauss(5)
     half = 0.5 * (b - a)
     x = ((0.5 * (a + b))[:, None] + half[:, None] * gx).ravel()
-    weight = (half[:, None] * gw).ravel() * np.repeat(nominal.design.coefficients(0.5 * (a + b))["rhoA"], gx.size)
-    cross = (nominal.basis(x).T @ plant.basis(x).multiply(weight[:, None])).toarray()  # (n_dof_nom, n_dof_plant)
+    dx = (half[:, None] * gw).ravel()
+    weight = dx * np.repeat(nominal.design.coefficients(0.5 * (a + b))["rhoA"], gx.size)
+    Phi_n, Phi_p = nominal.basis(x), plant.basis(x)
+    cross = (Phi_n.T @ Phi_p.multiply(weight[:, None])).toarray()  # (n_dof_nom, n_dof_plant)
+    air = nominal.matrices.air
+    if air is not None:
+        # the nominal's mass includes the air it carries (m_inf M1 + G' W G): the same integrals with the
+        # plant's basis on the right, the sine projections of each basis on either side
+        unit = (Phi_n.T @ Phi_p.multiply(dx[:, None])).toarray()
+        G_plant = sine_projection(plant.matrices.mesh, air.sine_projection.shape[0])
+        cross = cross + air.mass_local_kg_m * unit + (air.sine_projection.T * air.mass_weights) @ G_plant
     modal = design.modes.T @ cross                                                      # q = modal @ w_plant
     n = design.n_modes
     return np.hstack([design.gain_modal[:, :n] @ modal, design.gain_modal[:, n:] @ modal])

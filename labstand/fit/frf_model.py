@@ -45,9 +45,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from labstand.fit.parameters import ParameterVector
-from labstand.fit.parameters import tension_derivative as model_tension_derivative
-from labstand.model import banded
+from labstand.fit.parameters import ParameterVector, tension_derivative as model_tension_derivative
 from labstand.model.assembly import StripParts, air_operator, assemble_parts, basis_values
 from labstand.model.sensitivity import (BandModel, ModelDerivative, direct_frf, mode_sensitivities,
                                         refine_modes)

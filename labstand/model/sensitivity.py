@@ -176,19 +176,6 @@ class BandModel:
             return QuadraticLU(T)
         return QuadraticLU(T, G, self._air_weights(lam * lam, lam))
 
-    def shifted(self, der: "ModelDerivative", step: float) -> "BandModel":
-        """The model moved ``step`` along a derivative (first order; exact for a variable it is linear in)."""
-        def add(a, b):
-            return a if b is None else a + step * b
-        return BandModel(mass=add(self.mass, der.mass), damping=add(self.damping, der.damping),
-                         stiffness=add(self.stiffness, der.stiffness), actuator=add(self.actuator, der.actuator),
-                         air_projection=None if self.air_projection is None else add(self.air_projection,
-                                                                                      der.air_projection),
-                         air_mass_weights=None if self.air_projection is None else add(self.air_mass_weights,
-                                                                                        der.air_mass_weights),
-                         air_damping_weights=None if self.air_projection is None else add(
-                             self.air_damping_weights, der.air_damping_weights))
-
     def derivative_matvec(self, der: "ModelDerivative", a_mass, a_damping, a_stiffness, x: np.ndarray) -> np.ndarray:
         """(a_mass M_p + a_damping C_p + a_stiffness K_p) x for a variable's derivative, air included."""
         n, u = self.n_dof, (self.mass.shape[0] - 1) // 2
