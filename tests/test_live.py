@@ -431,3 +431,19 @@ def test_the_example_script_runs_with_its_callbacks(tmp_path, capsys):
     assert control.take_retension() and control.stop_reason is None
     hooks["on_point"]({**base, "point_number": 2, "status": "failed", "tension_after_N": 10.5})
     assert not control.take_retension() and "2 failed points in a row" in control.stop_reason
+
+
+def test_svg_lines_keep_every_pixel_columns_extremes_with_fewer_points():
+    from labstand.live.svg import _envelope
+
+    rng = np.random.default_rng(3)
+    px = np.linspace(10.0, 610.0, 16001)          # a 16 k-line FRF across a 600-pixel panel
+    py = rng.normal(size=px.size).cumsum()
+    keep = _envelope(px, py)
+    assert keep.size < 4 * 602 and keep[0] == 0 and keep[-1] == px.size - 1 and np.all(np.diff(keep) > 0)
+    column = np.floor(px).astype(int)
+    for c in np.unique(column):
+        inside, kept = column == c, keep[column[keep] == c]
+        assert py[kept].min() == py[inside].min() and py[kept].max() == py[inside].max()
+    few = np.linspace(0.0, 100.0, 50)
+    assert np.array_equal(_envelope(few, few), np.arange(50))     # a line with few points is left alone

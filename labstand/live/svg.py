@@ -74,6 +74,26 @@ def db_limits(levels: Sequence[np.ndarray], span_dB: float = 100.0) -> tuple[flo
     return max(float(finite.min()), top - span_dB) - 3.0, top + 5.0
 
 
+def _envelope(px: np.ndarray, py: np.ndarray) -> np.ndarray:
+    """Indices of the points that draw the same polyline at this resolution: in each pixel column its
+    first, lowest, highest and last point, in order. A 16 k-line FRF across a 600-pixel panel becomes
+    at most 2 400 points, and the page's size and drawing time scale with the panel, not the data."""
+    if px.size <= 4 * (abs(float(px[-1]) - float(px[0])) + 2):
+        return np.arange(px.size)
+    column = np.floor(px).astype(np.int64)
+    starts = np.flatnonzero(np.r_[True, column[1:] != column[:-1]])
+    ends = np.r_[starts[1:], px.size] - 1
+    lowest = np.minimum.reduceat(py, starts)
+    highest = np.maximum.reduceat(py, starts)
+    # the first index in each column reaching its lowest / highest value
+    order = np.arange(px.size)
+    at_low = np.where(py == np.repeat(lowest, np.diff(np.r_[starts, px.size])), order, px.size)
+    at_high = np.where(py == np.repeat(highest, np.diff(np.r_[starts, px.size])), order, px.size)
+    low_index = np.minimum.reduceat(at_low, starts)
+    high_index = np.minimum.reduceat(at_high, starts)
+    return np.unique(np.concatenate([starts, ends, low_index, high_index]))
+
+
 class Panel:
     """One plot area of a chart: axes, ticks, grid and the curves drawn in it (data coordinates)."""
 
@@ -108,7 +128,8 @@ class Panel:
         for piece in pieces:
             if piece.size < 2 or not ok[piece[0]]:
                 continue
-            coords = np.column_stack([px[piece], py[piece]]) * _Q
+            keep = piece[_envelope(px[piece], py[piece])]
+            coords = np.column_stack([px[keep], py[keep]]) * _Q
             text = " ".join(map(str, np.rint(coords).astype(np.int64).ravel().tolist()))
             self._items.append(f'<polyline {attrs} points="{text}">{tip}</polyline>')
 
