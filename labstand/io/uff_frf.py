@@ -38,7 +38,7 @@ import pyuff
 from labstand.errors import DataFormatError
 from labstand.io.frfset import QUANTITIES, QUANTITY_UNITS, UNKNOWN_QUANTITY, FrfDof, FrfSet, quantity_from_unit
 from labstand.io.sources import PathLike
-from labstand.io.uff_reader import check_58b_blocks
+from labstand.io.uff_reader import read_uff_datasets
 
 logger = logging.getLogger(__name__)
 
@@ -89,26 +89,10 @@ def _label(value: object) -> str:
 
 
 def _read_all(path: Path) -> tuple[list[int], list[dict[str, Any]], list[str]]:
-    if not path.is_file():
-        raise DataFormatError(f"{path}: no such file")
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise DataFormatError(f"{path}: cannot read: {exc}") from exc
-    repairs = check_58b_blocks(path, raw)
-    try:
-        uff = pyuff.UFF(str(path))
-        types = [int(t) for t in uff.get_set_types()]
-        dsets = uff.read_sets() if types else []
-    # pyuff raises bare Exception (and IndexError, ValueError ...) for every kind of malformed content
-    except Exception as exc:  # noqa: BLE001
-        raise DataFormatError(f"{path}: expected a Universal File (datasets 58, 15, 82 ...), pyuff could not "
-                              f"read it: {exc}") from exc
-    if isinstance(dsets, dict):
-        dsets = [dsets]
+    types, dsets, repairs = read_uff_datasets(path, expected="a Universal File (datasets 58, 15, 82 ...)")
     if not types:
         raise DataFormatError(f"{path}: expected a Universal File, found no dataset (no '    -1' delimited block)")
-    return types, list(dsets), repairs
+    return types, dsets, repairs
 
 
 def _geometry_from(path: Path, dsets: Sequence[Mapping[str, Any]]) -> UffGeometry | None:

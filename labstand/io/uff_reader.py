@@ -84,6 +84,38 @@ def check_58b_blocks(path: Path, raw: bytes) -> list[str]:
     return repairs
 
 
+def read_uff_datasets(path: Path, *, expected: str, only_types: tuple[int, ...] | None = None
+                      ) -> tuple[list[int], list[dict[str, Any]], list[str]]:
+    """Every dataset type of a Universal File, its datasets (of ``only_types``, or all) and the 58b repairs
+    made: the one place a UFF is opened, its binary blocks checked and pyuff's errors typed.
+
+    Raises
+    ------
+    DataFormatError
+        Naming the file: missing, unreadable, a 58b block that does not match its header, or content pyuff
+        cannot read (the message says the file was ``expected`` to be).
+    """
+    if not path.is_file():
+        raise DataFormatError(f"{path}: no such file")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise DataFormatError(f"{path}: cannot read: {exc}") from exc
+    repairs = check_58b_blocks(path, raw)
+    try:
+        uff = pyuff.UFF(str(path))
+        types = [int(t) for t in uff.get_set_types()]
+        if only_types is None:
+            dsets = uff.read_sets() if types else []
+        else:
+            wanted = [i for i, t in enumerate(types) if t in only_types]
+            dsets = uff.read_sets(wanted) if wanted else []
+    # pyuff raises bare Exception (and IndexError, ValueError ...) for every kind of malformed content
+    except Exception as exc:  # noqa: BLE001
+        raise DataFormatError(f"{path}: expected {expected}, pyuff could not read it: {exc}") from exc
+    return types, [dsets] if isinstance(dsets, dict) else list(dsets), repairs
+
+
 def _declared_data_bytes(lines: list[bytes]) -> int | None:
     """Bytes of data that record 7 (ordinate data type, number of values) implies, if it can be read."""
     try:
@@ -124,24 +156,8 @@ def read_uff_time(source: PathLike) -> TimeData:
         disagree on length or sample rate, or binary blocks that do not match their headers.
     """
     path = Path(source)
-    if not path.is_file():
-        raise DataFormatError(f"{path}: no such file")
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise DataFormatError(f"{path}: cannot read: {exc}") from exc
-    repairs = check_58b_blocks(path, raw)
-    try:
-        uff = pyuff.UFF(str(path))
-        types = [int(t) for t in uff.get_set_types()]
-        wanted = [i for i, t in enumerate(types) if t == 58]
-        dsets = uff.read_sets(wanted) if wanted else []
-    # pyuff raises bare Exception for every kind of malformed content
-    except Exception as exc:
-        raise DataFormatError(f"{path}: expected a Universal File with dataset 58 time histories, "
-                              f"pyuff could not read it: {exc}") from exc
-    if isinstance(dsets, dict):
-        dsets = [dsets]
+    types, dsets, repairs = read_uff_datasets(path, expected="a Universal File with dataset 58 time histories",
+                                              only_types=(58,))
     series = [d for d in dsets if _is_time_history(d)]
     if not series:
         raise DataFormatError(f"{path}: expected at least one dataset 58 time history (function type 1), "
