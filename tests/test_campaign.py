@@ -117,6 +117,32 @@ def test_every_engine_runs_tasks_with_one_blas_thread(client):
         assert [r for _, r in engine.map_unordered(blas_threads, [0, 1])] == [[1], [1]]
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's allocator and its page-fault counts")
+def test_local_cluster_workers_allocate_like_the_serial_loop_and_run_no_profiler(client):
+    """Dask's default MALLOC_TRIM_THRESHOLD_ made every array above 128 KiB a fresh mmap in the workers
+    (257 faults per MiB array, a fit 1.5x its serial CPU time); the campaign's workers keep glibc's own rule."""
+    import dask
+
+    from labstand.campaign.engine import DaskEngine, SerialEngine
+
+    def faults_per_mib_array(_) -> float:   # a closure: pickled by value for the workers
+        """Minor page faults of allocating and freeing a 1 MiB array, on average over 100 times."""
+        import resource
+
+        import numpy as np
+
+        np.ones(1 << 17)                    # once, so the allocator has seen the size
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        for _ in range(100):
+            np.ones(1 << 17)
+        return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 100
+
+    serial = [f for _, f in SerialEngine().map_unordered(faults_per_mib_array, [0])]
+    workers = [f for _, f in DaskEngine(client, "").map_unordered(faults_per_mib_array, [0, 1])]
+    assert max(serial + workers) < 32, (serial, workers)     # a fresh mmap is 256 faults (4 KiB pages)
+    assert set(client.run(lambda: dask.config.get("distributed.worker.profile.enabled")).values()) == {False}
+
+
 def test_scheduler_option_connects_to_a_running_cluster(archives, client, tmp_path, capsys):
     frf_dir = tmp_path / "frfs"
     frf_dir.mkdir()
@@ -299,3 +325,4 @@ def test_a_damaged_point_file_is_left_out_and_named_in_an_ok_row(archives, tmp_p
     row = run([damaged], FitTask(free="tension", bootstrap=0, n_elements=32), workers=1).iloc[0]
     assert row["status"] == "ok" and row["n_points"] == 5
     assert (row["n_skipped_points"], json.loads(row["skipped_points"])) == (1, [3])
+

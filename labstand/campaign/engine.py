@@ -10,7 +10,8 @@ The same function runs either way; only the executor changes:
   so N workers use N cores, not N x cores.
 - ``scheduler='tcp://host:8786'`` (or a ``client``): an existing cluster; nothing else changes. Workers get
   *paths*, so every worker must see the sources at the same paths: on a cluster, keep the archives on shared
-  storage (NFS, a parallel file system) mounted alike everywhere.
+  storage (NFS, a parallel file system) mounted alike everywhere. Such a cluster runs with its own settings:
+  :data:`LOCAL_CLUSTER_CONFIG` says which of Dask's defaults cost a campaign's tasks time and why.
 
 A task that raises on a worker, or whose worker dies (a crash, the memory limit: Dask retries it on another
 worker and then gives up), comes back as an exception for that item only; the campaign goes on.
@@ -34,6 +35,30 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 BLAS_THREAD_VARIABLES: tuple[str, ...] = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+#: Dask settings of the LocalCluster a campaign starts (its scheduler, nannies and workers), so that a task
+#: costs a worker what it costs the serial loop.
+#: Dask's defaults made a fit take 1.48x its serial CPU time on the task's thread and 1.83x in the whole worker
+#: process (2.29 s serial -> 3.40 s / 4.20 s; bench/bench_campaign.py prints the figures of a run):
+#:
+#: - ``MALLOC_TRIM_THRESHOLD_=65536``, which Dask sets in every worker so freed memory goes back to the OS
+#:   soon. Setting it at all also freezes glibc's mmap threshold at 128 KiB: every array above that is a fresh
+#:   mmap, zeroed page by page, and a fit made 185 000 page faults instead of the serial loop's 5 000. None
+#:   unsets it (the worker inherits it only from this process's own environment), so glibc's adaptive rule
+#:   holds as in the serial process; the memory monitor still restarts a worker that outgrows its limit.
+#: - the statistical profiler (for the dashboard), which samples the task thread's stack every 10 ms under
+#:   the GIL: 0.5 s of CPU per fit, and a worker using 4.6 % of a core while idle instead of 2.5 %.
+#: - the event-loop watch (20 ms ticks, only to log "event loop was unresponsive") and the system monitor
+#:   (500 ms, the dashboard's CPU/memory history): with them an idle 2-worker cluster took 115 ms of CPU per
+#:   second (this process's scheduler, nannies and client 65, each worker 25), 6 % of two cores a campaign
+#:   wants for its tasks; at 1 s and 5 s, 35 ms/s. The memory monitor that pauses or restarts a worker near
+#:   its memory limit keeps Dask's 100 ms.
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    **{f"distributed.nanny.pre-spawn-environ.{name}": "1" for name in BLAS_THREAD_VARIABLES},
+}
 #: How long to wait for an existing scheduler to answer [s].
 CONNECT_TIMEOUT_S = 30.0
 DASK_MISSING = ("campaigns on Dask need dask.distributed: pip install 'labstand[campaign]' "
@@ -145,15 +170,15 @@ def quiet_dask_logs() -> Iterator[None]:
 
 @contextlib.contextmanager
 def local_cluster(n_workers: int) -> Iterator[Any]:
-    """A Client on a new LocalCluster of ``n_workers`` processes x 1 thread, BLAS pinned to one thread.
+    """A Client on a new LocalCluster of ``n_workers`` processes x 1 thread, BLAS pinned to one thread, the
+    workers configured by :data:`LOCAL_CLUSTER_CONFIG`.
 
     The cluster listens on 127.0.0.1 only (its HTTP server on a free port); it is closed on leaving the
     block, whatever happens inside."""
     distributed = _import_distributed()
     import dask
 
-    env = {f"distributed.nanny.pre-spawn-environ.{name}": "1" for name in BLAS_THREAD_VARIABLES}
-    with quiet_dask_logs(), dask.config.set(env):
+    with quiet_dask_logs(), dask.config.set(LOCAL_CLUSTER_CONFIG):
         with distributed.LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
                                       host="127.0.0.1", dashboard_address=":0",
                                       silence_logs=dask_log_level()) as cluster:
