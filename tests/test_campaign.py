@@ -326,3 +326,53 @@ def test_a_damaged_point_file_is_left_out_and_named_in_an_ok_row(archives, tmp_p
     assert row["status"] == "ok" and row["n_points"] == 5
     assert (row["n_skipped_points"], json.loads(row["skipped_points"])) == (1, [3])
 
+
+def test_the_fit_options_of_labstand_fit_reach_every_source_of_a_fit_campaign(archives, tmp_path, capsys):
+    """--exclude-points, --tension-model, --loss, --loss-scale, --no-identifiability and --jacobian: the same
+    grammar as ``labstand fit``, and a campaign row equals the single fit run with them."""
+    given = ["--exclude-points", "2", "--tension-model", "block", "--loss", "soft_l1", "--loss-scale", "2.5",
+             "--no-identifiability", "--jacobian", "analytic"]
+    doc = _json(capsys, ["campaign", str(archives[2]), "--do", "fit", *CHEAP_FIT, *given, "--workers", "1",
+                         "--out", str(tmp_path / "fits.csv"), "--json", "--quiet"])
+    single = _json(capsys, ["fit", str(archives[2]), *CHEAP_FIT, *given, "--json"])
+    (row,) = doc["rows"]
+    assert row["status"] == "ok" and row["n_points"] == single["n_points"] == 5       # 6 points, point 2 left out
+    assert row["tension_N"] == single["parameters"]["tension_N"]["value"]
+    assert row["residual_rms"] == single["residual"]["rms"] and json.loads(row["modes"]) == single["modes"]
+    assert {k: doc["options"][k] for k in ("exclude_points", "tension_model", "loss", "loss_scale",
+                                           "identifiability", "jacobian")} == \
+        {"exclude_points": [2], "tension_model": "block", "loss": "soft_l1", "loss_scale": 2.5,
+         "identifiability": False, "jacobian": "analytic"}
+    plain = run([archives[2]], FitTask(free="tension", bootstrap=0, n_elements=32), workers=1).iloc[0]
+    assert plain["n_points"] == 6 and plain["residual_rms"] != row["residual_rms"]   # the options did something
+
+
+def test_fit_campaign_options_keep_labstand_fits_grammar_and_defaults(archives, tmp_path, capsys):
+    import inspect
+
+    from labstand.cli.fit import FRF_FIT_DEFAULTS
+    from labstand.fit.archive_fit import fit_archive
+    from labstand.fit.update import fit_frfs
+
+    library = {**{k: p.default for k, p in inspect.signature(fit_frfs).parameters.items()},
+               **{k: p.default for k, p in inspect.signature(fit_archive).parameters.items()}}
+    cli = {**FRF_FIT_DEFAULTS, "identifiability": not FRF_FIT_DEFAULTS["no_identifiability"]}
+    task = FitTask().options()
+    for key in ("exclude_points", "tension_model", "loss", "loss_scale", "bootstrap", "identifiability", "jacobian"):
+        assert cli[key] == library[key], key
+        if key != "bootstrap":                                     # the task's None: the fit's own default
+            assert task[key] == (list(library[key]) if isinstance(library[key], tuple) else library[key]), key
+    out = str(tmp_path / "x.csv")
+    for bad in (["--exclude-points", "0"], ["--exclude-points", "2.5"], ["--loss", "l2"], ["--tension-model", "x"]):
+        for argv in (["fit", str(archives[0]), *bad], ["campaign", str(archives[0]), "--do", "fit", *bad, "--out", out]):
+            capsys.readouterr()
+            assert main(argv) == 2, argv
+            assert f"argument {bad[0]}" in capsys.readouterr().err
+    assert main(["campaign", str(archives[0]), "--do", "identify", "--loss", "linear", "--workers", "1",
+                 "--out", out]) == 1
+    assert "--loss does not apply to --do identify" in capsys.readouterr().err
+    assert main(["campaign", str(archives[0]), "--do", "fit", "--loss-scale", "-1", "--workers", "1",
+                 "--out", out]) == 1
+    assert "loss_scale" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="1-based point numbers"):
+        FitTask(exclude_points=(0, 3))

@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -173,6 +174,14 @@ class FitTask(_TaskOptions):
         fit's default, as ``labstand fit``
     x_m : response positions [m] for files without geometry (the same for every source; ``--x-mm``)
     tension_N : nominal tension the fit starts from [N] (default: each source's own)
+    exclude_points : 1-based point numbers left out of every source's fit (``--exclude-points``; a source
+        without such a point is a failed row)
+    tension_model : each point's tension: 'loadcell', 'readings', 'drift' or 'block' (``--tension-model``)
+    loss, loss_scale : robust loss on each point's RMS residual ('huber', 'soft_l1', 'linear') and the
+        multiple of the median point's residual where it starts to down-weight (``--loss``, ``--loss-scale``)
+    identifiability : hold at their start the parameters the data cannot pin down (False:
+        ``--no-identifiability``)
+    jacobian : 'analytic' or 'fd' model sensitivities (``--jacobian``)
     """
 
     free: tuple[str, ...] | str | None = None
@@ -184,11 +193,18 @@ class FitTask(_TaskOptions):
     x_m: tuple[float, ...] | None = None
     tension_N: float | None = None
     bootstrap: int | None = None
+    exclude_points: tuple[int, ...] = ()
+    tension_model: str = "loadcell"
+    loss: str = "huber"
+    loss_scale: float = 3.0
+    identifiability: bool = True
+    jacobian: str = "analytic"
     name: ClassVar[str] = "fit"
 
     def __post_init__(self) -> None:
+        from labstand.fit.archive_fit import TENSION_MODELS
         from labstand.fit.parameters import parse_free
-        from labstand.fit.update import DEFAULT_BAND_HZ, DEFAULT_ELEMENTS, DEFAULT_FREE
+        from labstand.fit.update import DEFAULT_BAND_HZ, DEFAULT_ELEMENTS, DEFAULT_FREE, JACOBIANS, LOSSES
 
         object.__setattr__(self, "free", parse_free(self.free or DEFAULT_FREE))
         object.__setattr__(self, "band_Hz", tuple(float(f) for f in (self.band_Hz or DEFAULT_BAND_HZ)))
@@ -202,6 +218,25 @@ class FitTask(_TaskOptions):
                 raise ConfigError("bootstrap replicates must be a whole number >= 0", key="bootstrap",
                                   value=self.bootstrap, allowed="0, 1, 2, ...")
             object.__setattr__(self, "bootstrap", int(self.bootstrap))
+        try:
+            given = tuple(self.exclude_points)
+            points = tuple(operator.index(n) for n in given if not isinstance(n, bool))
+        except TypeError:
+            given, points = (self.exclude_points,), ()
+        if len(points) != len(given) or min(points, default=1) < 1:
+            raise ConfigError("points to leave out are 1-based point numbers", key="exclude_points",
+                              value=self.exclude_points, allowed="whole numbers >= 1, e.g. (12, 17)")
+        object.__setattr__(self, "exclude_points", tuple(sorted(set(points))))
+        for key, allowed in (("tension_model", TENSION_MODELS), ("loss", LOSSES), ("jacobian", JACOBIANS)):
+            if getattr(self, key) not in allowed:
+                raise ConfigError(f"unknown {key.replace('_', ' ').replace('jacobian', 'Jacobian')}", key=key, value=getattr(self, key),
+                                  allowed=", ".join(allowed))
+        if not (isinstance(self.loss_scale, (int, float)) and math.isfinite(self.loss_scale) and self.loss_scale > 0):
+            raise ConfigError("robust loss scale must be positive", key="loss_scale", value=self.loss_scale,
+                              allowed="> 0 (median point RMS residuals)")
+        object.__setattr__(self, "loss_scale", float(self.loss_scale))
+        if not isinstance(self.identifiability, bool):
+            raise ConfigError("identifiability is True or False", key="identifiability", value=self.identifiability)
         prior = self.tension_prior
         if prior is not None and prior != "loadcell":
             mean, std = (float(v) for v in prior)  # type: ignore[union-attr]
@@ -216,7 +251,9 @@ class FitTask(_TaskOptions):
         prior = TensionPrior(*self.tension_prior) if isinstance(self.tension_prior, tuple) else self.tension_prior
         bootstrap = {} if self.bootstrap is None else {"bootstrap": self.bootstrap}
         return dict(free=self.free, band_Hz=self.band_Hz, tension_prior=prior, n_elements=self.n_elements,
-                    method=self.method, **bootstrap)
+                    method=self.method, exclude_points=self.exclude_points, tension_model=self.tension_model,
+                    loss=self.loss, loss_scale=self.loss_scale, identifiability=self.identifiability,
+                    jacobian=self.jacobian, **bootstrap)
 
     @staticmethod
     def _row(fit) -> dict[str, Any]:

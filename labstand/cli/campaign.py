@@ -10,14 +10,16 @@ from pathlib import Path
 from typing import Any
 
 from labstand.cli.common import (add_band_option, add_command, check_band, checked_path, emit_json, finite_float,
-                                 nonnegative_int, positive_int)
+                                 positive_int)
+from labstand.cli.fit import add_frf_fit_options
 from labstand.errors import ConfigError
 
 TASK_NAMES = ("identify", "fit", "reprocess")
 #: Which task each task-specific option belongs to (the common ones: --band, --estimator).
 TASK_OPTIONS: dict[str, tuple[str, ...]] = {
     "free": ("fit",), "tension_prior": ("fit",), "elements": ("fit",), "method": ("fit",), "bootstrap": ("fit",),
-    "tension_N": ("fit",),
+    "tension_N": ("fit",), "exclude_points": ("fit",), "tension_model": ("fit",), "loss": ("fit",),
+    "loss_scale": ("fit",), "no_identifiability": ("fit",), "jacobian": ("fit",),
     "x_mm": ("fit", "identify"), "order": ("identify",), "modes": ("identify",),
     "window": ("identify", "reprocess"), "averages": ("identify", "reprocess"),
     "drive_channel": ("identify", "reprocess"), "nperseg": ("identify", "reprocess"), "frf_dir": ("reprocess",),
@@ -58,8 +60,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                       help="fit: nominal tension to start from [N] (default: each source's own)")
     opts.add_argument("--elements", type=positive_int, default=None, help="fit: model elements (128)")
     opts.add_argument("--method", choices=("direct",), default=None, help="fit: model FRF method (direct, the only one)")
-    opts.add_argument("--bootstrap", type=nonnegative_int, default=None, metavar="N",
-                      help="fit: bootstrap replicates for the 95 %% intervals (0: none; default as labstand fit)")
     opts.add_argument("--x-mm", metavar="X1,X2,…", dest="x_mm", default=None,
                       help="fit/identify: response positions [mm] of sources without geometry (the same for all)")
     opts.add_argument("--order", type=positive_int, default=None, help="identify: highest LSCF model order")
@@ -70,6 +70,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     opts.add_argument("--nperseg", type=positive_int, default=None, help="identify/reprocess: Welch segment length")
     opts.add_argument("--frf-dir", metavar="DIR", default=None,
                       help="reprocess: write each source's FRFs there as .npz (a folder every worker can write)")
+    add_frf_fit_options(p.add_argument_group("fit: the FRF fit of every block (as labstand fit; the same for all "
+                                             "sources)"), defaults=False)
     p.set_defaults(func=cmd_campaign)
 
     s = add_command(
@@ -126,9 +128,12 @@ def _task(args: argparse.Namespace):
         prior = _prior(args.tension_prior)
         if prior is not None and prior != "loadcell":
             prior = (prior.mean_N, prior.std_N)
+        fit = {"exclude_points": args.exclude_points, "tension_model": args.tension_model, "loss": args.loss,
+               "loss_scale": args.loss_scale, "jacobian": args.jacobian,
+               "identifiability": None if args.no_identifiability is None else not args.no_identifiability}
         return task_named("fit", free=args.free, band_Hz=band, estimator=args.estimator, tension_prior=prior,
                           n_elements=args.elements, method=args.method or "direct", bootstrap=args.bootstrap,
-                          x_m=x_m, tension_N=args.tension_N)
+                          x_m=x_m, tension_N=args.tension_N, **{k: v for k, v in fit.items() if v is not None})
     time = {k: getattr(args, k) for k in ("window", "averages", "drive_channel", "nperseg")}
     if args.task == "identify":
         return task_named("identify", band_Hz=band, order=args.order, n_modes=args.modes, estimator=args.estimator,

@@ -59,25 +59,39 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="model elements while fitting (FRF fit 128, frequency table 64)")
     p.add_argument("--method", choices=("direct",), default="direct",
                    help="model FRFs: exact direct FE FRFs (the only method; kept for old scripts)")
-    p.add_argument("--exclude-points", type=_point_numbers, default=(), metavar="N[,N…]",
-                   help="leave these points out (1-based, as labstand run numbers them), e.g. 12,17")
-    p.add_argument("--tension-model", choices=("loadcell", "readings", "drift", "block"), default="loadcell",
-                   help="tension of each point: fitted with its load-cell reading as prior (loadcell, default), "
-                        "the readings as they are, one tension plus a fitted drift, or one tension for all")
-    p.add_argument("--loss", choices=("huber", "soft_l1", "linear"), default="huber",
-                   help="robust loss on each point's RMS residual (default huber)")
-    p.add_argument("--loss-scale", type=finite_float, default=3.0, metavar="C",
-                   help="a point beyond C x the median point's RMS residual is down-weighted (default 3)")
-    p.add_argument("--bootstrap", type=nonnegative_int, default=200, metavar="N",
-                   help="bootstrap replicates over points and bursts for the 95 %% intervals (0: none; "
-                        "200 cost ~0.3 s)")
-    p.add_argument("--no-identifiability", action="store_true",
-                   help="fit every free parameter even when the data cannot pin it down")
-    p.add_argument("--jacobian", choices=("analytic", "fd"), default="analytic",
-                   help="model sensitivities: analytic (default) or finite differences (slower; for comparison)")
+    add_frf_fit_options(p)
     p.add_argument("--air-density", type=_non_negative, default=None, metavar="KG_M3",
                    help="table fit: air around the model strip [kg/m^3] (default 1.2; 0: the strip in a vacuum)")
     p.set_defaults(func=cmd_fit)
+
+
+#: Defaults of the FRF fit's options below (labstand.fit's own; literal here: building a parser imports no numpy).
+FRF_FIT_DEFAULTS: dict[str, object] = {"exclude_points": (), "tension_model": "loadcell", "loss": "huber",
+                                       "loss_scale": 3.0, "bootstrap": 200, "no_identifiability": False,
+                                       "jacobian": "analytic"}
+
+
+def add_frf_fit_options(p, *, defaults: bool = True) -> None:
+    """The FRF fit's options (points, tension model, robust loss, bootstrap, identifiability, Jacobian), the
+    same grammar for ``labstand fit`` and ``labstand campaign --do fit``. ``defaults`` False leaves every one
+    None unless given (the campaign tells what was given; its task fills in the fit's defaults)."""
+    d = FRF_FIT_DEFAULTS if defaults else dict.fromkeys(FRF_FIT_DEFAULTS)
+    p.add_argument("--exclude-points", type=_point_numbers, default=d["exclude_points"], metavar="N[,N…]",
+                   help="leave these points out (1-based, as labstand run numbers them), e.g. 12,17")
+    p.add_argument("--tension-model", choices=("loadcell", "readings", "drift", "block"), default=d["tension_model"],
+                   help="tension of each point: fitted with its load-cell reading as prior (loadcell, default), "
+                        "the readings as they are, one tension plus a fitted drift, or one tension for all")
+    p.add_argument("--loss", choices=("huber", "soft_l1", "linear"), default=d["loss"],
+                   help="robust loss on each point's RMS residual (default huber)")
+    p.add_argument("--loss-scale", type=finite_float, default=d["loss_scale"], metavar="C",
+                   help="a point beyond C x the median point's RMS residual is down-weighted (default 3)")
+    p.add_argument("--bootstrap", type=nonnegative_int, default=d["bootstrap"], metavar="N",
+                   help="bootstrap replicates over points and bursts for the 95 %% intervals (0: none; "
+                        "default 200, ~0.3 s)")
+    p.add_argument("--no-identifiability", action="store_true", default=d["no_identifiability"],
+                   help="fit every free parameter even when the data cannot pin it down")
+    p.add_argument("--jacobian", choices=("analytic", "fd"), default=d["jacobian"],
+                   help="model sensitivities: analytic (default) or finite differences (slower; for comparison)")
 
 
 def _point_numbers(text: str) -> tuple[int, ...]:
