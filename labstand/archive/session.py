@@ -243,6 +243,12 @@ def _metadata_from_json(path: Path, data: Any) -> SessionMetadata:
         raise DataFormatError(f"{path}: malformed content: {type(exc).__name__}: {exc}") from exc
 
 
+#: SHA-256 of point files this process has already hashed, by (device, inode, size, mtime, ctime): a
+#: report, its fit and its LQR section each open the archive, and hashing a dry run's 141 MB costs
+#: ~0.5 s a time. Any write to the file changes its ctime (and mtime), so a changed file is hashed again.
+_HASHED_FILES: dict[tuple[int, int, int, int, int], str] = {}
+
+
 def _journalled_digests(events: Sequence[Mapping[str, Any]]) -> dict[tuple[str, int], str]:
     """The SHA-256 of each point file as the journal recorded it: ``point_done`` events, and ``resume``
     events for points whose own line a kill cut off."""
@@ -511,7 +517,12 @@ class SessionArchive:
         if expected is None or (block, index) in self._verified:
             return
         try:
-            actual = atomic.file_sha256(path)
+            st = path.stat()
+            stamp = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+            actual = _HASHED_FILES.get(stamp)
+            if actual is None:
+                actual = atomic.file_sha256(path)
+                _HASHED_FILES[stamp] = actual
         except OSError as exc:
             raise DataFormatError(f"{path}: cannot be read ({exc.strerror or exc})") from exc
         if actual != expected:

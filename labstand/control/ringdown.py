@@ -20,9 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sl
-from scipy import signal
 
 from labstand.errors import ConfigError
+
+# scipy.signal is imported inside the functions that filter: importing it costs ~1.5 s on a small
+# machine, and the report, the fit and the live view load this module without filtering anything.
 
 log = logging.getLogger(__name__)
 
@@ -99,6 +101,8 @@ def mode_pole(poles: tuple[DecayPole, ...], near_Hz: float, band: float = DEFAUL
 
 
 def _hilbert_envelope(x: np.ndarray) -> np.ndarray:
+    from scipy import signal
+
     # zero-padded to twice the length: the FFT's wrap-around would join the record's loud start to its end
     return np.abs(signal.hilbert(x, N=2 * x.size)[:x.size])
 
@@ -124,6 +128,8 @@ def decay_window(y: np.ndarray, start: int, *, floor_fraction: float = 1e-3, tai
 
 def envelope(y: np.ndarray, fs_Hz: float, f_Hz: float, band: float = DEFAULT_BAND) -> np.ndarray:
     """Hilbert envelope of y band-passed (zero phase) around ``f_Hz`` (+-``band`` relative) [y's unit]."""
+    from scipy import signal
+
     lo, hi = f_Hz * (1 - band), min(f_Hz * (1 + band), 0.45 * fs_Hz)
     sos = signal.butter(4, [lo, hi], btype="bandpass", fs=fs_Hz, output="sos")
     return _hilbert_envelope(signal.sosfiltfilt(sos, np.asarray(y, dtype=float)))

@@ -14,9 +14,11 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-from scipy import signal
 
 from labstand.errors import ConfigError
+
+# scipy.signal is imported inside the functions that filter: importing it costs ~1.5 s on a small
+# machine, and the report, the fit and the live view load this module without filtering anything.
 
 log = logging.getLogger(__name__)
 
@@ -82,6 +84,8 @@ class DiscreteLowPass:
 
     def apply(self, x: np.ndarray) -> np.ndarray:
         """Filter along the last axis from rest (zero initial state)."""
+        from scipy import signal
+
         return signal.sosfilt(self.sos, x, axis=-1)
 
     def apply_with_state(self, x: np.ndarray, state: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -90,6 +94,8 @@ class DiscreteLowPass:
         Returns (output, final state); feeding the final state to the next call filters a signal cut
         into blocks exactly as the whole.
         """
+        from scipy import signal
+
         x = np.asarray(x, dtype=float)
         if state is None:
             state = np.zeros((self.sos.shape[0],) + x.shape[:-1] + (2,))
@@ -111,12 +117,16 @@ class DiscreteLowPass:
 
     def frequency_response(self, f_Hz: np.ndarray) -> np.ndarray:
         """Discrete response at ``f_Hz`` (complex)."""
+        from scipy import signal
+
         _, h = signal.sosfreqz(self.sos, worN=np.asarray(f_Hz, dtype=float), fs=self.fs_Hz)
         return h
 
 
 def analog_prototype(spec: LowPassSpec, cutoff_rad_s: float | None = None) -> tuple[np.ndarray, np.ndarray, float]:
     """Zeros, poles (rad/s) and gain of the analog low-pass (at ``cutoff_rad_s``, default the spec's)."""
+    from scipy import signal
+
     wc = 2.0 * np.pi * spec.cutoff_Hz if cutoff_rad_s is None else float(cutoff_rad_s)
     if spec.kind == "butterworth":
         return signal.butter(spec.order, wc, analog=True, output="zpk")
@@ -131,6 +141,8 @@ def analog_state_space(spec: LowPassSpec) -> tuple[np.ndarray, np.ndarray, np.nd
     unit-cutoff prototype's, time-scaled (A, B multiplied by wc): entries of order wc, same transfer
     function.
     """
+    from scipy import signal
+
     z, p, k = analog_prototype(spec, cutoff_rad_s=1.0)
     A, B, C, D = signal.zpk2ss(z, p, k)
     wc = 2.0 * np.pi * spec.cutoff_Hz
@@ -146,6 +158,8 @@ def discretise_low_pass(spec: LowPassSpec, fs_Hz: float, derivative: bool = Fals
     low-pass instead (the filtered derivative of a piecewise-linear input, exact at the samples; its
     gain is the FOH model's, since its DC gain is 0).
     """
+    from scipy import signal
+
     if not spec.cutoff_Hz < fs_Hz / 2.0:
         raise ConfigError("the low-pass cutoff must be below the Nyquist frequency", key="cutoff_Hz",
                           value=spec.cutoff_Hz, allowed=f"< {fs_Hz / 2:g} Hz at fs = {fs_Hz:g} Hz")

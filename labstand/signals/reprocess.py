@@ -11,7 +11,6 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.signal
 
 from labstand.errors import ConfigError, DataFormatError
 from labstand.io.timedata import TimeData
@@ -191,6 +190,8 @@ def find_frf_peaks(f_Hz: np.ndarray, H: np.ndarray, *, prominence_dB: float = 6.
     level_dB = np.empty(f.shape)
     level_dB[band] = 20.0 * np.log10(mag[band])
     level_dB[~band] = level_dB[band].min() - 1.0
+    import scipy.signal  # here, not at the top: importing it costs 1.5 s, and the report and fit load this module
+
     idx, props = scipy.signal.find_peaks(level_dB, prominence=prominence_dB)
     top = level_dB[band].max()
     peaks = []
