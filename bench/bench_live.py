@@ -8,8 +8,8 @@ Prints, from runs on this machine (best of ``--repeat`` for each, the two interl
   archive, and with --live the worker's start, its pages and the final page), and their ratio
   (target <= 1.10);
 - what one page costs the worker (the last attempt's chart, and a whole page of 20 points), and the
-  same last-attempt figure drawn by matplotlib as the report draws it (PNG), the reason the live
-  page's charts are SVG text;
+  same last-attempt figure drawn by matplotlib (Agg, PNG), the reason the live page's and the
+  report's charts are SVG text;
 - that the measurement side pays only a queue put per document (time of ``LivePage.on_attempt``).
 """
 
@@ -42,13 +42,14 @@ def run_wall_s(session: str, live: bool) -> float:
 
 
 def page_costs(session: str) -> None:
-    import io
+    import numpy as np
 
     from labstand.archive import SessionArchive
     from labstand.live.page import LiveFigures, render_page
     from labstand.live.state import LiveState
-    from labstand.report import plots
+    from labstand.report.raster import agg_figure, png_bytes
     from labstand.scan import load_session, run_session
+    from labstand.svgchart import db
 
     with tempfile.TemporaryDirectory() as tmp:
         docs: list[dict] = []
@@ -71,16 +72,23 @@ def page_costs(session: str) -> None:
 
         def last_attempt_png() -> None:
             label, H_model = state.model_frf(a["block"], a["x_m"], a["f_Hz"], a["reference"])
-            fig = plots.frf_vs_model(a["f_Hz"], a["H1"], a["coherence"], [(label, H_model)], "last attempt",
-                                     f_max_Hz=325.0)
-            fig.savefig(io.BytesIO(), format="png", dpi=72)
+            band = a["f_Hz"] <= 325.0
+            f = a["f_Hz"][band]
+            fig = agg_figure(9.0, 7.0)
+            axes = fig.subplots(3, 1, sharex=True, height_ratios=[2, 1, 1])
+            for H, style in ((a["H1"], "-"), (H_model, "--")):
+                axes[0].plot(f, db(H[band]), style, lw=1.0)
+                axes[1].plot(f, np.degrees(np.angle(H[band])), style, lw=0.8)
+            axes[2].plot(f, a["coherence"][band], lw=0.8)
+            axes[0].set_title("last attempt")
+            png_bytes(fig)
 
         t_png = best_of(last_attempt_png, 3)
         size_kB = len(render_page(state, figures).encode()) / 1e3
         n_points = sum(len(SessionArchive.open(out).completed_points(b)) for b in state.blocks)
     print(f"worker, one page: a new attempt (SVG last-attempt chart, the rest cached) {1e3 * t_svg:.0f} ms; a whole "
           f"page of {n_points} points from nothing {1e3 * t_page:.0f} ms ({size_kB:.0f} kB)")
-    print(f"  the same last-attempt figure by matplotlib (report.plots.frf_vs_model + PNG at 72 dpi): "
+    print(f"  the same last-attempt figure by matplotlib (Agg, 3 panels, PNG at 90 dpi): "
           f"{1e3 * t_png:.0f} ms = {t_png / t_svg:.0f} x the SVG page")
 
     from labstand.live import LivePage

@@ -201,7 +201,7 @@ def test_report_of_a_closed_loop_session(acceptance, tmp_path):
     assert "Closed loop: the controller on the stand" in html and "prediction error" in html
     names = re.findall(r'data-name="([^"]+)"', html)
     assert sum("ringdown" in n for n in names) == 3 and any("closed_loop_frf" in n for n in names)
-    assert html.count("data:image/png;base64,") >= 4
+    assert len(re.findall(r'<figure data-name="[^"]+"><svg ', html)) >= 4
     assert "decay envelopes per mode" in html and "voltage at the bimorph" in html
 
 

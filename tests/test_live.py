@@ -434,7 +434,7 @@ def test_the_example_script_runs_with_its_callbacks(tmp_path, capsys):
 
 
 def test_svg_lines_keep_every_pixel_columns_extremes_with_fewer_points():
-    from labstand.live.svg import _envelope
+    from labstand.svgchart import _envelope
 
     rng = np.random.default_rng(3)
     px = np.linspace(10.0, 610.0, 16001)          # a 16 k-line FRF across a 600-pixel panel

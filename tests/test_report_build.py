@@ -28,35 +28,75 @@ TENSIONS_N = (8.8, 10.5)
 F_HZ = np.arange(0.0, 400.0 + 1e-9, 0.5)
 
 
-class _Images(html.parser.HTMLParser):
+class _Figures(html.parser.HTMLParser):
+    """The page's figures (name, kind 'svg'/'png', what is drawn in them) and any external reference."""
+
+    MARKS = ("polyline", "path", "rect", "circle", "line", "text")
+
     def __init__(self) -> None:
         super().__init__()
-        self.src: list[str] = []
-        self.names: list[str] = []
+        self.figures: list[dict] = []
         self.links: list[str] = []
+        self._open = False
 
     def handle_starttag(self, tag, attrs):
         attrs = dict(attrs)
-        if tag == "img":
-            self.src.append(attrs.get("src", ""))
-            self.names.append(attrs.get("data-name", ""))
+        if tag == "figure":
+            self.figures.append({"name": attrs.get("data-name", ""), "kind": None, "src": "", "marks": {}, "ids": []})
+            self._open = True
+        elif self._open and tag in ("svg", "img") and self.figures[-1]["kind"] is None:
+            self.figures[-1]["kind"] = tag if tag == "svg" else "png"
+            self.figures[-1]["src"] = attrs.get("src", "")
+        elif self._open and tag in self.MARKS:
+            marks = self.figures[-1]["marks"]
+            marks[tag] = marks.get(tag, 0) + 1
+        if self._open and attrs.get("id"):
+            self.figures[-1]["ids"].append(attrs["id"])
         for key in ("href", "src"):
             if tag != "img" and attrs.get(key):
                 self.links.append(attrs[key])
+            if tag == "img" and key == "src" and not attrs.get(key, "").startswith("data:"):
+                self.links.append(attrs.get(key, ""))
+
+    def handle_startendtag(self, tag, attrs):
+        self.handle_starttag(tag, attrs)
+
+    def handle_endtag(self, tag):
+        if tag == "figure":
+            self._open = False
+
+    @property
+    def names(self) -> list[str]:
+        return [f["name"] for f in self.figures]
 
 
-def _images(page: Path) -> _Images:
-    parser = _Images()
+def _figures(page: Path) -> _Figures:
+    parser = _Figures()
     parser.feed(page.read_text(encoding="utf-8"))
     return parser
 
 
-def _png(src: str) -> bytes:
-    """The PNG an embedded ``<img src="data:image/png;base64,...">`` carries."""
-    assert src.startswith("data:image/png;base64,"), src[:40]
-    data = base64.b64decode(src.split(",", 1)[1])
-    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 1000
-    return data
+def _check_figure(figure: dict) -> None:
+    """An inline SVG with data drawn in it (lines or markers, axes, text), or an embedded PNG."""
+    if figure["kind"] == "png":
+        assert figure["src"].startswith("data:image/png;base64,"), figure["src"][:40]
+        data = base64.b64decode(figure["src"].split(",", 1)[1])
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 1000
+        return
+    assert figure["kind"] == "svg", figure
+    marks = figure["marks"]
+    assert marks.get("polyline", 0) + marks.get("path", 0) + marks.get("rect", 0) >= 2, (figure["name"], marks)
+    assert marks.get("text", 0) >= 3, (figure["name"], marks)  # title, axis labels, ticks
+
+
+def _check_figures(page: Path, at_least: int = 1) -> _Figures:
+    found = _figures(page)
+    assert len(found.figures) >= at_least, found.names
+    for figure in found.figures:
+        _check_figure(figure)
+    ids = [i for f in found.figures for i in f["ids"]]
+    assert len(ids) == len(set(ids)), "two figures share an element id"
+    return found
 
 
 def _attempt(frf: FrfData | None, t0: _dt.datetime, tension_N: float, passed: bool, reason: str = "",
@@ -124,11 +164,9 @@ def report(archive_dir, tmp_path_factory) -> Path:
     return build_report(archive_dir, tmp_path_factory.mktemp("report"), point_x_m=0.15)
 
 
-def test_every_image_is_an_embedded_png_and_nothing_else_is_referenced(report):
-    found = _images(report)
-    assert len(found.src) >= 14  # 2 blocks x (FRF, 2 model, modes, MAC, quality) + sweep + tension + LQR
-    for src in found.src:
-        _png(src)
+def test_every_figure_is_inline_and_nothing_else_is_referenced(report):
+    found = _check_figures(report, 14)  # 2 blocks x (FRF, 2 model, modes, MAC, quality) + sweep + tension + LQR
+    assert all(f["kind"] == "svg" for f in found.figures)
     assert found.links == []  # no external stylesheet or script: the page is self-contained
     assert list(report.parent.iterdir()) == [report]  # one file that can be mailed
 
@@ -141,9 +179,9 @@ def test_page_content(report, archive_dir):
     assert "T10p50N: FE model updated to the measurement (labstand.fit)" in text and "actuator_scale" in text
     assert 'class="status-retried"' in text and 'class="status-failed"' in text
     assert "T10p50N: 9 ok, 1 retried, 1 failed" in text
-    for name in ("T8p80N_frf_all.png", "T10p50N_modes.png", "T10p50N_mac.png", "T10p50N_stabilization.png",
-                 "tension_sweep.png",
-                 "tension_history.png", "T10p50N_quality.png"):
+    for name in ("T8p80N_frf_all.svg", "T10p50N_modes.svg", "T10p50N_mac.svg", "T10p50N_stabilization.svg",
+                 "tension_sweep.svg",
+                 "tension_history.svg", "T10p50N_quality.svg"):
         assert f'data-name="{name}"' in text
     # the modal-parameter table and the gate's own metric with its threshold
     assert "T10p50N: modal parameters" in text and "updated model f [Hz]" in text
@@ -152,7 +190,7 @@ def test_page_content(report, archive_dir):
 
 def test_lqr_section_states_the_paper_comparison(report):
     text = report.read_text(encoding="utf-8")
-    for name in ("lqr_uncontrolled.png", "lqr_controlled.png", "lqr_voltage.png", "lqr_sensors.png"):
+    for name in ("lqr_uncontrolled.svg", "lqr_controlled.svg", "lqr_voltage.svg", "lqr_sensors.svg"):
         assert f'data-name="{name}"' in text
     assert "q1 = 100, q2 = 1, r = 0.01" in text and "κ = 3.04e-08 N·m/V" in text
     assert "The paper reports the strip damped out after 0.15 s with a 40 V peak" in text
@@ -216,8 +254,7 @@ def test_missing_parts_give_notes_not_errors(half_done_dir, tmp_path, monkeypatc
     assert "No LQR figures: labstand.control.lqr is not importable" in text
     assert "Damaged point files, left out of every figure and table above: T10p50N point 5 (point_004.h5)" in text
     assert "T10p50N: 8 ok, 1 retried, 1 failed" in text
-    for src in _images(page).src:
-        _png(src)
+    _check_figures(page)
 
 
 def test_a_block_mixing_frf_references_is_said_on_the_page(tmp_path):
@@ -234,7 +271,7 @@ def test_cli_report_json(half_done_dir, tmp_path, capsys):
                  "--no-fit"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert Path(result["report"]) == tmp_path / "r" / "index.html"
-    assert "T10p50N_frf_all.png" in result["figures"]
+    assert "T10p50N_frf_all.svg" in result["figures"]
     assert main(["report", str(tmp_path / "nothing")]) == 1
     assert "labstand session archive" in capsys.readouterr().err
 
@@ -254,18 +291,23 @@ def impact_report(tmp_path_factory) -> Path:
 
 def test_external_data_report(impact_report):
     text = impact_report.read_text(encoding="utf-8")
-    for src in _images(impact_report).src:
-        _png(src)
+    _check_figures(impact_report)
     # PROVENANCE.md documents peaks at 900, 2640, ... Hz on 1 Hz lines
     assert "<td>900.00</td>" in text and "<td>2640.00</td>" in text
     assert "measurements_1.npy" in text and "rectangular" in text
 
 
-def _render_missing_images(page: Path, tmp_path: Path) -> str:
-    """Load a copy of the page in headless Chromium; return the text the injected probe wrote."""
-    probe = ("<script>window.addEventListener('load', () => { const bad = [...document.images]"
-             ".filter(i => !i.complete || i.naturalWidth === 0).map(i => i.getAttribute('src'));"
-             "document.body.setAttribute('data-probe', 'images=' + document.images.length + ';missing=' + "
+def _render_missing_figures(page: Path, tmp_path: Path) -> str:
+    """Load a copy of the page in headless Chromium; return what the injected probe wrote: the number of
+    figures and the names of those the browser drew nothing for (an image not loaded, an SVG with no
+    size or nothing in it)."""
+    probe = ("<script>window.addEventListener('load', () => { const figs = [...document.querySelectorAll('figure')];"
+             "const bad = figs.filter(f => { const img = f.querySelector('img');"
+             " if (img) return !img.complete || img.naturalWidth === 0;"
+             " const s = f.querySelector('svg'); if (!s) return true; const r = s.getBoundingClientRect();"
+             " const drawn = [...s.querySelectorAll('g[clip-path] > *')].filter(e => e.getBBox().width > 0);"
+             " return r.width === 0 || r.height === 0 || drawn.length === 0; }).map(f => f.dataset.name);"
+             "document.body.setAttribute('data-probe', 'figures=' + figs.length + ';missing=' + "
              "bad.join(',')); });</script>")
     copy = page.parent / "_probe.html"
     copy.write_text(page.read_text(encoding="utf-8").replace("</body>", probe + "</body>"), encoding="utf-8")
@@ -284,20 +326,23 @@ def _render_missing_images(page: Path, tmp_path: Path) -> str:
 
 
 @pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} not installed (apt-get install -y chromium)")
-def test_pages_render_in_headless_chromium_with_no_missing_image(report, impact_report, tmp_path):
+def test_pages_render_in_headless_chromium_with_every_figure_drawn(report, impact_report, tmp_path):
     for page in (report, impact_report):
-        result = _render_missing_images(page, tmp_path)
-        n = len(_images(page).src)
-        assert result == f"images={n};missing=", result
+        result = _render_missing_figures(page, tmp_path)
+        n = len(_figures(page).figures)
+        assert result == f"figures={n};missing=", result
 
 
 @pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} not installed (apt-get install -y chromium)")
-def test_probe_sees_a_broken_image(report, tmp_path):
+def test_probe_sees_a_broken_or_empty_figure(report, tmp_path):
     broken = tmp_path / "broken" / "index.html"
     broken.parent.mkdir()
-    embedded = _images(report).src[0]
-    broken.write_text(f'<html><body><img src="{embedded}"><img src="absent.png"></body></html>')
-    assert _render_missing_images(broken, tmp_path) == "images=2;missing=absent.png"
+    text = report.read_text(encoding="utf-8")
+    good = text[text.index("<figure "):text.index("</figure>") + len("</figure>")]
+    broken.write_text(f'<html><body>{good}<figure data-name="absent.png"><img src="absent.png"></figure>'
+                      f'<figure data-name="empty.svg"><svg viewBox="0 0 10 10" width="100"></svg></figure>'
+                      f"</body></html>")
+    assert _render_missing_figures(broken, tmp_path) == "figures=3;missing=absent.png,empty.svg"
 
 
 DRY_RUN = Path(__file__).resolve().parents[1] / "sessions" / "dry_run.toml"
@@ -316,7 +361,5 @@ def test_report_of_a_tiny_simulated_run(tmp_path, capsys):
     page = build_report(tmp_path / "run", tmp_path / "report", fit_model=False)
     html_text = page.read_text(encoding="utf-8")
     assert "SIMULATED" in html_text and "T10p50N" in html_text
-    found = _images(page)
-    assert "T10p50N_frf_all.png" in found.names and "T10p50N_quality.png" in found.names
-    for src in found.src:
-        _png(src)
+    found = _check_figures(page)
+    assert "T10p50N_frf_all.svg" in found.names and "T10p50N_quality.svg" in found.names

@@ -46,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _run(args: argparse.Namespace) -> int:
     from labstand.cli.identify import SOURCE_HELP, parse_x_mm, time_options
     from labstand.io.frf_source import source_kind
-    from labstand.report import build_report, build_source_report  # matplotlib only when the command runs
+    from labstand.report import build_report, build_source_report  # numpy, h5py, scipy only when the command runs
 
     checked_path(args.archive, key="SOURCE", what=SOURCE_HELP)
     if args.out:

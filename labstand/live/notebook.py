@@ -34,7 +34,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from labstand.live.state import STATUS_COLORS, LiveState
-from labstand.live.svg import TAB10, colors, db
+from labstand.svgchart import TAB10, colors, db
 from labstand.scan.hooks import RunControl
 
 log = logging.getLogger(__name__)

@@ -2,7 +2,7 @@
 
 One file, because a browser that reloads while figures are being replaced would otherwise show one
 attempt's table beside another attempt's picture; inline figures make every version of the page
-whole. The charts are SVG text (:mod:`labstand.live.svg`): a page costs milliseconds, and
+whole. The charts are SVG text (:mod:`labstand.svgchart`): a page costs milliseconds, and
 :class:`LiveFigures` rebuilds a chart only when what it shows changed (each point's own chart once).
 """
 
@@ -16,7 +16,8 @@ from typing import Any, Callable
 import numpy as np
 
 from labstand.archive.atomic import write_bytes_atomic
-from labstand.live import LIVE_DIR, LIVE_FILE, svg
+from labstand import svgchart as svg
+from labstand.live import LIVE_DIR, LIVE_FILE
 from labstand.live.state import STATUS_COLORS, LiveState, ModeShapesSoFar, PointState
 
 WIDTH = 900.0

@@ -1,4 +1,4 @@
-"""The session report: one self-contained HTML page (PNG figures embedded), opened in any browser.
+"""The session report: one self-contained HTML page (SVG figures inline), opened in any browser.
 
 - :func:`build_report` ``(archive_dir, out_dir)`` for a session archive (``labstand report``,
   and the end of ``labstand run``);
@@ -7,8 +7,8 @@
 - :func:`build_frf_report` ``(estimate, out_dir, title)`` for FRFs reprocessed from external
   time data (e.g. :func:`labstand.signals.reprocess_time_data`).
 
-Figures are drawn on matplotlib's Agg canvas directly (never pyplot), so the report needs no
-display and leaves the caller's backend alone.
+Figures are SVG text (:mod:`labstand.report.plots`): the browser draws them, so the report needs no
+display, no matplotlib, and costs milliseconds per figure.
 """
 
 from labstand.report.external import build_frf_report, build_source_report

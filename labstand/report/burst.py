@@ -1,5 +1,9 @@
 """The commissioning burst's figure: the drive monitor and velocity of the first burst against their
-input ranges, and |H1| with the coherence of the whole measurement."""
+input ranges, and |H1| with the coherence of the whole measurement.
+
+A PNG file drawn with matplotlib (``labstand burst --png``), to be looked at beside the rig or
+attached to a log; the session report's figures are SVG (:mod:`labstand.report.plots`).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +12,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from labstand.report.plots import _clip_db, _db, _figure
+from labstand.report.raster import agg_figure, clip_db
+from labstand.svgchart import db
 
 if TYPE_CHECKING:
     from labstand.scan.burst import BurstResult
@@ -21,7 +26,7 @@ def burst_figure(result: "BurstResult", path: Path) -> Path:
     bursts, frf = attempt.bursts, attempt.frf
     t = np.arange(bursts.drive_monitor_V.shape[1]) / bursts.fs_Hz
     levels = {level.name: level for level in result.levels}
-    fig = _figure(10.0, 9.0)
+    fig = agg_figure(10.0, 9.0)
     ax_mon, ax_vel, ax_frf, ax_coh = fig.subplots(4, 1)
     fig.subplots_adjust(hspace=0.6, top=1 - 0.75 / 9.0)
     for ax, name, y, unit in ((ax_mon, "drive_monitor", bursts.drive_monitor_V[0], "V"),
@@ -39,9 +44,9 @@ def burst_figure(result: "BurstResult", path: Path) -> Path:
         ax.grid(True, alpha=0.3)
     band = result.plan.quality.band_Hz
     keep = frf.f_Hz <= 1.2 * result.plan.excitation.f_stop_Hz
-    level_dB = _db(frf.H1[keep])
+    level_dB = db(frf.H1[keep])
     ax_frf.plot(frf.f_Hz[keep], level_dB, lw=0.8)
-    _clip_db(ax_frf, level_dB)
+    clip_db(ax_frf, level_dB)
     ax_frf.set_ylabel("|H1| [dB re 1 (m/s)/V]")
     ax_frf.set_title(f"H1 at x = {result.x_m * 1e3:.1f} mm, {bursts.drive_monitor_V.shape[0]} burst(s), "
                      f"gate: {'passed' if attempt.passed else 'failed'}", fontsize=9)

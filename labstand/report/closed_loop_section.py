@@ -94,7 +94,7 @@ def _ring_down_figure(page: Page, block: str, label: str, off: LoopTestRecord | 
     if on is not None:
         panels.append(([("controller on", padded(on.final_runs[0].command_V * on.amplifier_gain, 0.0))],
                        "PZT voltage [V]", False))
-    page.figure(f"{block}_ringdown_{tag}.png",
+    page.figure(f"{block}_ringdown_{tag}.svg",
                 renderer.figure(plots.time_panels, t, panels, f"{block}: ring-down after the {label}"), f"Ring-down after the {label}, the controller off and on (it takes over when the excitation "
                       f"ends). Top: the vibrometer at the sensor point. Middle: decay envelopes per mode (Hilbert "
                       f"envelope of the velocity band-passed ±12 % around the mode; the slope is −ζω, so steeper "
@@ -112,9 +112,9 @@ def _frf_figure(page: Page, block: str, records: list[LoopTestRecord], renderer:
     f = frfs[0][1].f_Hz
     H = np.vstack([e.H[0] for _, e in frfs])
     coh = np.vstack([e.coherence[0] for _, e in frfs])
-    png = renderer.figure(plots.frf_overlay, f, H, coh, [n for n, _ in frfs],
+    frf_figure = renderer.figure(plots.frf_overlay, f, H, coh, [n for n, _ in frfs],
                           f"{block}: FRF at the sensor, chirp to velocity", f_max_Hz=min(400.0, float(f[-1])))
-    page.figure(f"{block}_closed_loop_frf.png", png, "FRFs from the chirp added to the command to the velocity at the sensor point, with the "
+    page.figure(f"{block}_closed_loop_frf.svg", frf_figure, "FRFs from the chirp added to the command to the velocity at the sensor point, with the "
                       "controller off and on (the anti-alias filter is in both; their ratio is the loop's "
                       "sensitivity function).")
 

@@ -83,11 +83,11 @@ def add_control_section(page: Page, archive: SessionArchive, renderer: Renderer,
     for sim_result, tag, fig_no in ((open_loop, "uncontrolled", 9), (closed_loop, "controlled", 10)):
         curves = [(f"x = {1e3 * sim_result.x_m[c]:.1f} mm", 1e3 * sim_result.displacement_m[c]) for c in cols]
         curves.append(("max over x of |w|", 1e3 * sim_result.envelope_m))
-        page.figure(f"lqr_{tag}.png", renderer.figure(
+        page.figure(f"lqr_{tag}.svg", renderer.figure(
             plots.time_series, sim_result.t_s, curves, f"{tag.capitalize()} response w(x, t) [mm]",
             "displacement w [mm]", ylim=(-1.1 * peak_mm, 1.1 * peak_mm)),
             f"{tag.capitalize()} response of the strip (paper Figure {fig_no}).")
-    page.figure("lqr_voltage.png", renderer.figure(plots.time_series, closed_loop.t_s, [("u(t)", closed_loop.voltage_V)],
+    page.figure("lqr_voltage.svg", renderer.figure(plots.time_series, closed_loop.t_s, [("u(t)", closed_loop.voltage_V)],
                                                    "Control voltage at the PZT [V]", "PZT voltage [V]"),
                 "PZT voltage the LQR controller commands.")
 
@@ -125,7 +125,7 @@ def _sensor_ranking(page: Page, model: StripModel, candidates_m: np.ndarray, ren
     if not rows:
         page.note("The session plans no scan point to rank.")
         return
-    page.figure("lqr_sensors.png", renderer.figure(
+    page.figure("lqr_sensors.svg", renderer.figure(
         plots.bars, [f"{1e3 * x:.1f}" for x, _ in rows], np.array([s for _, s in rows]),
         "Sensor ranking: observability score [m² s⁻¹ J⁻¹] per scan point", "score [m² s⁻¹ J⁻¹]",
         xlabel="sensor x [mm], best first"), "The session's scan points ranked as velocity-sensor positions by labstand.control "

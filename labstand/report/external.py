@@ -18,7 +18,7 @@ import numpy as np
 
 from labstand.report import plots
 from labstand.report.page import Page, Table
-from labstand.report.render import Renderer, png_bytes
+from labstand.report.render import Renderer
 from labstand.signals.frf import FRFEstimate
 from labstand.signals.reprocess import find_frf_peaks
 
@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 def build_frf_report(estimate: FRFEstimate, out_dir: str | os.PathLike[str], title: str, *,
                      sources: Sequence[str | os.PathLike[str]] = (), f_max_Hz: float | None = None,
                      prominence_dB: float = 10.0) -> Path:
-    """Write an HTML page (``index.html`` + PNG figures) for an FRF estimate.
+    """Write an HTML page (``index.html``, figures inline) for an FRF estimate.
 
     Parameters
     ----------
@@ -74,10 +74,10 @@ def build_frf_report(estimate: FRFEstimate, out_dir: str | os.PathLike[str], tit
         ("report written (UTC)", _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")),
     ])
     unit_label = units[0] if len(set(units)) == 1 else "response unit"
-    page.figure("frf.png", png_bytes(plots.frf_overlay(
+    page.figure("frf.svg", plots.frf_overlay(
         f, np.asarray(estimate.H), np.asarray(estimate.coherence), list(names),
         f"{estimate.estimator} of {estimate.n_channels} channel(s) [({unit_label})/{drive_unit}] with coherence",
-        response_unit=unit_label, drive_unit=drive_unit, f_max_Hz=top)), f"{estimate.estimator} magnitude (dB re 1 ({unit_label})/{drive_unit}), phase (deg) and "
+        response_unit=unit_label, drive_unit=drive_unit, f_max_Hz=top), f"{estimate.estimator} magnitude (dB re 1 ({unit_label})/{drive_unit}), phase (deg) and "
                       f"ordinary coherence of every channel.")
     page.heading("Resonance peaks")
     for i, channel in enumerate(names):
@@ -100,7 +100,6 @@ def build_source_report(source: str | os.PathLike[str], out_dir: str | os.PathLi
     """Write ``out_dir/index.html`` for any FRF source (see the module docstring); returns its path."""
     from labstand.fit.identify import identify_source
     from labstand.fit.mac import mac_matrix
-    from labstand.fit.modal_id import plot_stabilization
 
     result = identify_source(source, band_Hz=band_Hz, order=order, geometry=geometry, time=time, x_m=x_m)
     out = Path(out_dir)
@@ -122,15 +121,15 @@ def build_source_report(source: str | os.PathLike[str], out_dir: str | os.PathLi
                                ", ".join(f"{1e3 * x:.1f}" for x in s.x_m[:40]))])
             H, coh = s.matrix(ident.reference)
             shown = slice(0, min(s.n_responses, 30))
-            page.figure(f"{tag}_frf.png", renderer.figure(
+            page.figure(f"{tag}_frf.svg", renderer.figure(
                 plots.frf_overlay, s.f_Hz, H[shown], None if coh is None else coh[shown], s.response_labels()[shown],
                 f"{s.name}: {s.estimator or 'FRF'} magnitude, phase" + (", coherence" if coh is not None else ""),
                 response_unit=s.response_unit or "response unit", drive_unit=s.reference_unit or "reference unit"),
                 "FRFs of the set" + ("" if s.n_responses <= 30 else " (the first 30)") + ".")
             chart = ident.identification.chart
             if chart is not None and chart.order.size:
-                page.figure(f"{tag}_stabilization.png", renderer.figure(
-                    plot_stabilization, chart, identified_Hz=[m.frequency_Hz for m in ident.modes],
+                page.figure(f"{tag}_stabilization.svg", renderer.figure(
+                    plots.stabilization, chart, identified_Hz=[m.frequency_Hz for m in ident.modes],
                     title=f"{s.name}: LSCF stabilization chart, model order [-] against frequency [Hz]"),
                     f"LSCF poles per model order 2..{ident.order} in {ident.band_Hz[0]:g}-{ident.band_Hz[1]:g} Hz; "
                     "dotted: the modes listed below.")
@@ -144,12 +143,12 @@ def build_source_report(source: str | os.PathLike[str], out_dir: str | os.PathLi
             shapes = np.array([m.shape for m in ident.modes]).T if ident.modes and ident.modes[0].shape else None
             if shapes is not None and shapes.shape[1] >= 2:
                 finite = np.all(np.isfinite(shapes), axis=1)
-                page.figure(f"{tag}_automac.png", renderer.figure(
+                page.figure(f"{tag}_automac.svg", renderer.figure(
                     plots.mac_matrix, mac_matrix(shapes[finite], shapes[finite]), f"{s.name}: AutoMAC [1]",
                     col_label="mode"), "AutoMAC of the identified mode shapes: off-diagonal values near 0 mean "
                                        "distinct, well-observed modes.")
             if shapes is not None and s.x_m is not None and np.sum(np.isfinite(s.x_m)) >= 3:
-                page.figure(f"{tag}_shapes.png", renderer.figure(
+                page.figure(f"{tag}_shapes.svg", renderer.figure(
                     plots.measured_shapes, s.x_m, shapes, [m.frequency_Hz for m in ident.modes],
                     f"{s.name}: identified mode shapes [1]"),
                     "Real mode shapes (LSFD residues rotated to real, max |.| = 1) against the response positions.")

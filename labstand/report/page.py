@@ -1,8 +1,8 @@
 """A small HTML page builder: sections, paragraphs, tables, figures and notes, escaped throughout.
 
-The page is one self-contained file: inline CSS and every figure embedded as a base64 PNG (each
-``<img>`` keeps its name in ``data-name``), so the report can be mailed or opened from a USB stick in
-any browser. Figures and whole sections may be futures (:mod:`labstand.report.render`) that are
+The page is one self-contained file: inline CSS and every figure embedded, as inline SVG
+(:mod:`labstand.report.plots`) or a base64 PNG (a matplotlib figure); each ``<figure>`` keeps its
+name in ``data-name``. So the report can be mailed or opened from a USB stick in any browser. Figures and whole sections may be futures (:mod:`labstand.report.render`) that are
 resolved when the page is rendered.
 """
 
@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import html
 import logging
+import re
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +30,7 @@ table { border-collapse: collapse; margin: .5em 0 1em 0; font-size: 90%; }
 th, td { border: 1px solid #ccc; padding: .2em .5em; text-align: left; vertical-align: top; }
 th { background: #eef; }
 figure { margin: 1em 0; }
-figure img { max-width: 100%; border: 1px solid #ddd; }
+figure img, figure svg { max-width: 100%; border: 1px solid #ddd; }
 figcaption { font-size: 90%; color: #444; }
 .note { background: #fff6dd; border-left: 4px solid #e0a800; padding: .4em .8em; margin: .6em 0; }
 .status-ok { color: #1a7f37; } .status-retried { color: #b26b00; } .status-failed { color: #c62828; font-weight: bold; }
@@ -92,12 +93,13 @@ class Page:
         out.append("</table>")
         self._parts.append("\n".join(out))
 
-    def figure(self, name: str, png: "bytes | Future", caption: str) -> None:
-        """A figure embedded in the page: PNG bytes (or a future of them); ``name`` labels it (``data-name``)."""
+    def figure(self, name: str, image: "str | bytes | Future", caption: str) -> None:
+        """A figure embedded in the page: SVG text or PNG bytes (or a future of either); ``name`` labels it
+        (``data-name``) and, for SVG, becomes its element id (unique on the page)."""
         if "/" in name or "\\" in name or not name:
             raise ValueError(f"figure name must be a bare file-like name, got {name!r}")
         self.images.append(name)
-        self._parts.append(_FigurePart(name, png, caption))
+        self._parts.append(_FigurePart(name, image, caption))
 
     def fragment(self, parts: Future) -> None:
         """A whole section built elsewhere (a future of another Page's :meth:`parts`)."""
@@ -148,11 +150,19 @@ def fragment_of(page: Page) -> Fragment:
 @dataclass(frozen=True)
 class _FigurePart:
     name: str
-    png: "bytes | Future"
+    image: "str | bytes | Future"
     caption: str
 
     def html(self) -> str:
-        data = self.png.result() if isinstance(self.png, Future) else self.png
+        data = self.image.result() if isinstance(self.image, Future) else self.image
+        name, caption = html.escape(self.name), html.escape(self.caption)
+        if isinstance(data, str):
+            from labstand.report.plots import ID_PREFIX
+
+            # the figure's ids (its clip paths) take its name, so no two figures on the page share one
+            slug = re.sub(r"[^A-Za-z0-9_-]", "-", self.name)
+            return (f'<figure data-name="{name}">{data.replace(ID_PREFIX, slug)}'
+                    f"<figcaption>{caption}</figcaption></figure>")
         encoded = base64.b64encode(data).decode("ascii")
-        return (f'<figure><img src="data:image/png;base64,{encoded}" data-name="{html.escape(self.name)}" '
-                f'alt="{html.escape(self.caption)}"><figcaption>{html.escape(self.caption)}</figcaption></figure>')
+        return (f'<figure data-name="{name}"><img src="data:image/png;base64,{encoded}" '
+                f'alt="{caption}"><figcaption>{caption}</figcaption></figure>')

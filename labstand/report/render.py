@@ -1,7 +1,7 @@
 """Figures and heavy report work in worker processes, so a report costs the longest job, not the sum.
 
-A :class:`Renderer` takes plot functions of :mod:`labstand.report.plots` (data in, Figure out) and
-returns futures of their PNG bytes; :meth:`Renderer.submit` runs any other picklable job (the model
+A :class:`Renderer` takes plot functions of :mod:`labstand.report.plots` (data in, SVG text out) and
+returns futures of their figures; :meth:`Renderer.submit` runs any other picklable job (the model
 fit of a block, the LQR section). Workers are forked (POSIX) so they start with everything the
 report process has imported; with ``workers=0`` (or where fork does not exist) every job runs at
 once in this process, which is what the tests compare the parallel report against.
@@ -9,7 +9,6 @@ once in this process, which is what the tests compare the parallel report agains
 
 from __future__ import annotations
 
-import io
 import logging
 import multiprocessing
 import os
@@ -21,17 +20,6 @@ log = logging.getLogger(__name__)
 
 #: Environment override of the worker count (0: everything in this process).
 WORKERS_ENV = "LABSTAND_REPORT_WORKERS"
-
-
-def png_bytes(fig: Any) -> bytes:
-    """A matplotlib Figure as PNG (fast zlib level: a report's figures are mostly lines)."""
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", pil_kwargs={"compress_level": 3})
-    return buffer.getvalue()
-
-
-def _draw(plot: Callable[..., Any], args: tuple, kwargs: dict) -> bytes:
-    return png_bytes(plot(*args, **kwargs))
 
 
 def _in_worker(job: Callable[..., Any], args: tuple, kwargs: dict) -> Any:
@@ -73,9 +61,9 @@ class Renderer:
             future.set_exception(exc)
         return future
 
-    def figure(self, plot: Callable[..., Any], *args: Any, **kwargs: Any) -> Future:
-        """PNG bytes of ``plot(*args, **kwargs)`` (a function returning a Figure)."""
-        return self.submit(_draw, plot, args, kwargs)
+    def figure(self, plot: Callable[..., str], *args: Any, **kwargs: Any) -> Future:
+        """The SVG text ``plot(*args, **kwargs)`` returns (a function of :mod:`labstand.report.plots`)."""
+        return self.submit(plot, *args, **kwargs)
 
     def close(self) -> None:
         if self._pool is not None:

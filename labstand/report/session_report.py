@@ -30,7 +30,6 @@ from labstand.archive import ArchiveError, FrfMatrix, SessionArchive
 from labstand.archive.frames import gate_metric, gate_threshold
 from labstand.archive.session import stack_frfs
 from labstand.errors import DataFormatError
-from labstand.fit.modal_id import plot_stabilization
 from labstand.model import StripModel
 from labstand.model.paper import paper_frequencies
 from labstand.report import modal, optional, plots
@@ -199,7 +198,7 @@ def _block_section(page: Page, archive: SessionArchive, block: str, renderer: Re
     band_top = _band_max_Hz(matrix, fe.frequencies_Hz, f_max_Hz, meta.plan.details)
     order = np.argsort(matrix.x_m, kind="stable")  # colours and legend run along the strip
     labels = [f"x = {1e3 * matrix.x_m[i]:.1f} mm" for i in order]
-    page.figure(f"{block}_frf_all.png", renderer.figure(
+    page.figure(f"{block}_frf_all.svg", renderer.figure(
         plots.frf_overlay, matrix.f_Hz, matrix.H[order], matrix.coherence[order], labels,
         f"{block}: {estimator} velocity/drive of all {matrix.H.shape[0]} points, coherence below",
         f_max_Hz=band_top), f"FRFs of every usable point of {block} overlaid ({estimator}, referenced to {reference}); "
@@ -234,7 +233,7 @@ def _finish_block(archive: SessionArchive, deferred: _Deferred, renderer: Render
             curves.append(("updated FE model (labstand.fit)", fitted[1](x, d.band_top_Hz)))
         where = "nearest point to the paper's 84 mm (Figure 6)" if tag == "paper" else \
             f"nearest point to the requested x = {1e3 * wanted:.1f} mm"
-        page.figure(f"{d.block}_model_{tag}.png", renderer.figure(
+        page.figure(f"{d.block}_model_{tag}.svg", renderer.figure(
             plots.frf_vs_model, d.matrix.f_Hz, d.matrix.H[i], d.matrix.coherence[i], curves,
             f"{d.block}: measured vs FE model at x = {1e3 * x:.1f} mm", f_max_Hz=d.band_top_Hz),
             f"Measurement against the FE model at x = {1e3 * x:.1f} mm, {where}. {scale.explanation}.")
@@ -339,17 +338,17 @@ def _mode_section(page: Page, block: str, matrix: FrfMatrix, model: StripModel, 
             fe_dense[:, k] /= peak
     n = min(aligned.shape[1], N_MODES)
     diag = np.array([M[k, k] for k in range(n)])
-    page.figure(f"{block}_modes.png", renderer.figure(
+    page.figure(f"{block}_modes.svg", renderer.figure(
         plots.mode_shapes, x_dense, fe_dense, matrix.x_m, aligned[:, :n], fe_f_Hz, measured_f[:n], diag,
         f"{block}: measured vs FE mode shapes (T = {tension_N:.2f} N), normalised [1]", length_m=float(x_dense[-1])),
         f"First {N_MODES} mode shapes along the strip: FE (lines) and measured (markers), unit maximum at the "
         f"measured points (paper Figures 7 and 8). Measured: {method}.")
-    page.figure(f"{block}_mac.png", renderer.figure(plots.mac_matrix, M, f"{block}: MAC measured vs FE [1]"),
+    page.figure(f"{block}_mac.svg", renderer.figure(plots.mac_matrix, M, f"{block}: MAC measured vs FE [1]"),
                 "Modal assurance criterion between measured and FE shapes at the measured points.")
     chart = getattr(ident, "chart", None) if ident is not None else None
     if chart is not None and chart.order.size:
-        page.figure(f"{block}_stabilization.png", renderer.figure(
-            plot_stabilization, chart, identified_Hz=measured_f[:n],
+        page.figure(f"{block}_stabilization.svg", renderer.figure(
+            plots.stabilization, chart, identified_Hz=measured_f[:n],
             title=f"{block}: LSCF stabilization chart, model order [-] against frequency [Hz]"),
             "Stabilization chart of the LSCF identification: poles per model order (circles: stable in frequency, "
             "damping and participation; crosses: in frequency only; dots: new), over the normalised mode "
@@ -397,7 +396,7 @@ def _sweep_section(page: Page, results: Sequence[BlockModes], session_config: di
     page.paragraph("Tension is the mean load-cell reading of the block; the paper's columns are filled where it "
                    "reports a tension within 0.2 N. Error sign as in the paper (negative = model high).")
     tensions = [r.tension_N for r in results] + [p.tension_N for p in paper]
-    page.figure("tension_sweep.png", renderer.figure(
+    page.figure("tension_sweep.svg", renderer.figure(
         sweep_figure, measured, min(tensions) - 0.5, max(tensions) + 0.5, session_config,
         [(p.tension_N, p.mode, p.experiment_Hz) for p in paper]),
         "First three natural frequencies against tension: this session, the paper's Table 2 experiment and this "
@@ -428,7 +427,7 @@ def _tension_section(page: Page, archive: SessionArchive, renderer: Renderer) ->
     if not series:
         page.note("No load-cell reading is recorded in this archive.")
         return
-    page.figure("tension_history.png", renderer.figure(plots.tension_history, series,
+    page.figure("tension_history.svg", renderer.figure(plots.tension_history, series,
                                                        "Load-cell tension [N] during the session"),
                 "Tension read before the first and after the last attempt of every point, against time "
                       "since the session started; dashed: block nominal.")
@@ -472,7 +471,7 @@ def _status_section(page: Page, archive: SessionArchive, renderer: Renderer) -> 
                        "SessionArchive.to_dataframe().")
         if missing:
             page.note(f"{block}: planned points without a file (not measured): {[i + 1 for i in missing]}.")
-        page.figure(f"{block}_quality.png", renderer.figure(
+        page.figure(f"{block}_quality.svg", renderer.figure(
             plots.point_quality, np.array([float(s["x_m"]) for s in summaries]),
             np.array([gate_metric(s) for s in summaries]), [str(s.get("status")) for s in summaries],
             np.array([int(s.get("retries", 0)) for s in summaries]),

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from labstand.report.plots import STATUS_COLORS, _figure
-from labstand.report.render import png_bytes
+from labstand.report.plots import STATUS_COLORS
+from labstand.report.raster import agg_figure, png_bytes
 
 #: (column, label with unit) of the histograms, per study.
 HISTOGRAMS: dict[str, tuple[tuple[str, str], ...]] = {
@@ -39,7 +39,7 @@ def study_figure(table, study: str, parameters: Sequence[str], *, units: Mapping
     score ratio) against each sampled parameter, unstable plants in red, the nominal value dashed."""
     params = list(parameters) or ["sample"]
     n_cols = max(len(HISTOGRAMS[study]), len(params))
-    fig = _figure(3.2 * n_cols, 6.4)
+    fig = agg_figure(3.2 * n_cols, 6.4)
     fig.subplots_adjust(hspace=0.55, wspace=0.35)
     fig.suptitle(title)
     stable = np.asarray(table["stable"].to_numpy(), dtype=bool) if "stable" in table else np.ones(len(table), bool)
