@@ -15,6 +15,7 @@ import numpy as np
 from labstand.errors import ConfigError, DataFormatError
 from labstand.io.timedata import TimeData
 from labstand.signals.frf import Detrend, Estimator, FRFEstimate, estimate_frf
+from labstand.signals.peaks import find_peaks
 from labstand.signals.windows import WindowSpec
 
 logger = logging.getLogger(__name__)
@@ -190,12 +191,10 @@ def find_frf_peaks(f_Hz: np.ndarray, H: np.ndarray, *, prominence_dB: float = 6.
     level_dB = np.empty(f.shape)
     level_dB[band] = 20.0 * np.log10(mag[band])
     level_dB[~band] = level_dB[band].min() - 1.0
-    import scipy.signal  # here, not at the top: importing it costs 1.5 s, and the report and fit load this module
-
-    idx, props = scipy.signal.find_peaks(level_dB, prominence=prominence_dB)
+    idx, prominences = find_peaks(level_dB, prominence=prominence_dB)
     top = level_dB[band].max()
     peaks = []
-    for i, prom in zip(idx, props["prominences"]):
+    for i, prom in zip(idx, prominences):
         # a maximum at the band's first or last line is the flank of something outside it, not a resonance
         if not band[i] or i == 0 or i == f.size - 1 or not (band[i - 1] and band[i + 1]):
             continue
