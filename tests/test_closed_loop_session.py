@@ -4,9 +4,11 @@ watchdog's two stops (0 V, journalled reason), resume with the stored controller
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import json
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -220,3 +222,41 @@ def test_over_range_repeats_the_test_one_range_coarser_and_keeps_both(tmp_path):
     assert second.vibrometer_range_m_s_per_V > first.vibrometer_range_m_s_per_V
     assert record.vibrometer_range_m_s_per_V == second.vibrometer_range_m_s_per_V
     assert record.final_runs == (second,) and np.abs(first.velocity_V).max() >= 9.99
+
+
+def test_closed_loop_files_are_journalled_and_a_damaged_one_is_caught(acceptance, tmp_path):
+    """Issue 11's integrity check covers the closed-loop files too: the controller a resume would run on
+    the stand is refused when its bytes changed, a damaged test is skipped and named by the report."""
+    from labstand.errors import DataFormatError
+    from labstand.report import build_report
+
+    copy = tmp_path / "copy"
+    shutil.copytree(acceptance["out"], copy)
+    events = [json.loads(line) for line in (copy / "events.jsonl").read_text().splitlines()]
+    journalled = {e["file"]: e["sha256"] for e in events if e["kind"] in ("control_design", "control_test")}
+    assert any(f.endswith("controller.h5") for f in journalled) and any("test_" in f for f in journalled)
+    for relative, digest in journalled.items():
+        assert hashlib.sha256((copy / relative).read_bytes()).hexdigest() == digest
+    block = SessionArchive.open(copy).blocks()[0]
+    n_tests = len(SessionArchive.open(copy).loop_tests(block))
+
+    def flip(path: Path) -> None:
+        data = bytearray(path.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        path.write_bytes(bytes(data))
+
+    test_file = copy / "control" / block / "test_000.h5"
+    flip(test_file)
+    archive = SessionArchive.open(copy)
+    assert len(archive.loop_tests(block)) == n_tests - 1
+    assert [d.path for d in archive.damaged_loop_tests()] == [test_file]
+    text = build_report(copy, tmp_path / "report", workers=0, fit_model=False).read_text()
+    assert f"{block}: damaged test files, left out below: {test_file}: damaged: its SHA-256" in text
+    with pytest.raises(DataFormatError, match=r"test_000\.h5: damaged.*mv .*test_000\.h5"):
+        SessionArchive.resume(copy)
+    test_file.rename(test_file.with_suffix(".h5.damaged"))
+    flip(copy / "control" / block / "controller.h5")
+    with pytest.raises(DataFormatError, match=r"controller\.h5: damaged: its SHA-256"):
+        SessionArchive.open(copy).controller(block)
+    with pytest.raises(DataFormatError, match=r"controller\.h5: damaged.*resuming would run"):
+        SessionArchive.resume(copy)

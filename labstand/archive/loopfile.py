@@ -19,7 +19,8 @@ Layout (format ``labstand-loop/1``; every dataset carries a ``units`` attribute)
             excitation_V                  (n,) float64, V: the excitation part of it
             closed                        (n,) bool: whether the controller acted at that sample
 
-Files are written atomically (:func:`labstand.archive.atomic.write_atomic`) and never overwritten.
+Files are written atomically (:func:`labstand.archive.atomic.write_atomic`) and never overwritten; the
+journal records each one's SHA-256 (events ``control_design``, ``control_test``), checked before it is read.
 """
 
 from __future__ import annotations

@@ -265,6 +265,31 @@ def _journalled_digests(events: Sequence[Mapping[str, Any]]) -> dict[tuple[str, 
     return digests
 
 
+def _check_sha256(path: Path, expected: str) -> None:
+    """Raise DataFormatError unless the file's SHA-256 is ``expected`` (hashed once per process while the
+    file is unchanged)."""
+    try:
+        st = path.stat()
+        stamp = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+        actual = _HASHED_FILES.get(stamp)
+        if actual is None:
+            actual = atomic.file_sha256(path)
+            _HASHED_FILES[stamp] = actual
+    except OSError as exc:
+        raise DataFormatError(f"{path}: cannot be read ({exc.strerror or exc})") from exc
+    if actual != expected:
+        raise DataFormatError(f"{path}: damaged: its SHA-256 is {actual[:16]}…, the journal recorded "
+                              f"{expected[:16]}… when it was written")
+
+
+def _journalled_file_digests(events: Sequence[Mapping[str, Any]]) -> dict[str, str]:
+    """The SHA-256 of each closed-loop file (controller, test) as the journal recorded it, by the file's
+    path relative to the archive."""
+    return {str(e["file"]): e["sha256"] for e in events
+            if e.get("kind") in ("control_design", "control_test") and isinstance(e.get("file"), str)
+            and isinstance(e.get("sha256"), str)}
+
+
 def _block_dir_names(directory: Path) -> list[str]:
     blocks = directory / BLOCKS_DIR
     return sorted(p.name for p in blocks.iterdir() if p.is_dir()) if blocks.is_dir() else []
@@ -289,6 +314,8 @@ class SessionArchive:
         self._damaged: dict[tuple[str, int], DamagedPoint] = {}
         self._digests: dict[tuple[str, int], str] = {}   # SHA-256 the journal recorded for each point file
         self._verified: set[tuple[str, int]] = set()
+        self._file_digests: dict[str, str] = {}          # ... and for each closed-loop file, by relative path
+        self._damaged_tests: list[DamagedPoint] = []     # closed-loop tests found damaged (point_index: test)
         self._summaries: dict[Path, tuple[tuple[int, int], dict[str, Any]]] = {}
 
     # ------------------------------------------------------------------ construction
@@ -438,6 +465,16 @@ class SessionArchive:
             If a file is unreadable (nothing is deleted then).
         """
         archive = cls.open(directory)
+        for block in archive.blocks():
+            control_dir = archive.directory / CONTROL_DIR / block
+            for path in ([control_dir / CONTROLLER_FILE] if (control_dir / CONTROLLER_FILE).exists() else []) + \
+                    list(archive._loop_test_paths(block).values()):
+                try:
+                    archive._verify_control_file(path)
+                except DataFormatError as exc:
+                    raise DataFormatError(f"{exc}; resuming would run or count it as if intact. Move it aside "
+                                          f"(mv {path} {path}.damaged) and resume: it is designed or run "
+                                          f"again") from None
         if archive._damaged:
             first = next(iter(archive._damaged.values()))
             raise DataFormatError(f"{first.reason}; resuming would leave it in the archive as if finished. Move "
@@ -471,7 +508,9 @@ class SessionArchive:
     def _check_contents(self) -> None:
         """Every point file readable, unchanged since it was written and where its name says; a damaged
         one is recorded, not fatal."""
-        self._digests = _journalled_digests(self.events())
+        events = self.events()
+        self._digests = _journalled_digests(events)
+        self._file_digests = _journalled_file_digests(events)
         plan_blocks = set(self.plan.block_names)
         try:
             names = _block_dir_names(self.directory)
@@ -516,18 +555,7 @@ class SessionArchive:
         expected = self._digests.get((block, index))
         if expected is None or (block, index) in self._verified:
             return
-        try:
-            st = path.stat()
-            stamp = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
-            actual = _HASHED_FILES.get(stamp)
-            if actual is None:
-                actual = atomic.file_sha256(path)
-                _HASHED_FILES[stamp] = actual
-        except OSError as exc:
-            raise DataFormatError(f"{path}: cannot be read ({exc.strerror or exc})") from exc
-        if actual != expected:
-            raise DataFormatError(f"{path}: damaged: its SHA-256 is {actual[:16]}…, the journal recorded "
-                                  f"{expected[:16]}… when it was written")
+        _check_sha256(path, expected)
         self._verified.add((block, index))
 
     def damaged_points(self) -> list[DamagedPoint]:
@@ -597,14 +625,31 @@ class SessionArchive:
         if path.exists():
             raise ArchiveError(f"{path} already exists; a block's controller is never overwritten")
         write_controller_file(path, block=block, tension_N=tension_N, fs_Hz=fs_Hz, arrays=arrays, design=design)
+        relative, digest = str(path.relative_to(self.directory).as_posix()), atomic.file_sha256(path)
         self.record_event("control_design", block=block, tension_N=tension_N, fs_Hz=fs_Hz,
-                          verdict=design.get("verdict"), file=str(path.relative_to(self.directory).as_posix()))
+                          verdict=design.get("verdict"), file=relative, sha256=digest)
+        self._file_digests[relative] = digest
         return path
 
     def controller(self, block: str) -> tuple[dict[str, np.ndarray], dict[str, Any]] | None:
-        """(matrices, attributes) of the block's stored controller, or None."""
+        """(matrices, attributes) of the block's stored controller, or None.
+
+        Raises
+        ------
+        DataFormatError
+            If the file's bytes differ from those the journal certified: a resumed session runs this law
+            on the stand, so a damaged controller is never skipped or guessed at.
+        """
         path = self._control_block_dir(block) / CONTROLLER_FILE
-        return read_controller_file(path) if path.exists() else None
+        if not path.exists():
+            return None
+        self._verify_control_file(path)
+        return read_controller_file(path)
+
+    def _verify_control_file(self, path: Path) -> None:
+        expected = self._file_digests.get(str(path.relative_to(self.directory).as_posix()))
+        if expected is not None:
+            _check_sha256(path, expected)
 
     def write_loop_test(self, record: LoopTestRecord) -> Path:
         """Store one closed-loop test atomically (never overwritten) and journal it."""
@@ -613,9 +658,11 @@ class SessionArchive:
         if path.exists():
             raise ArchiveError(f"{path} already exists; a finished test is never overwritten")
         write_loop_test_file(path, record)
+        relative, digest = str(path.relative_to(self.directory).as_posix()), atomic.file_sha256(path)
         self.record_event("control_test", block=record.block, test_index=record.index,
                           label=record.test.get("label"), status=record.status, stop=record.stop,
-                          file=str(path.relative_to(self.directory).as_posix()))
+                          file=relative, sha256=digest)
+        self._file_digests[relative] = digest
         return path
 
     def _loop_test_paths(self, block: str) -> dict[int, Path]:
@@ -634,8 +681,23 @@ class SessionArchive:
         return set(self._loop_test_paths(block))
 
     def loop_tests(self, block: str) -> list[LoopTestRecord]:
-        """Every closed-loop test of ``block``, raw samples included, by index."""
-        return [read_loop_test_file(p) for p in self._loop_test_paths(block).values()]
+        """Every readable closed-loop test of ``block``, raw samples included, by index. A test file that is
+        damaged (bytes not those journalled, or unreadable) is skipped, warned about and listed by
+        :meth:`damaged_loop_tests`."""
+        records = []
+        for index, path in self._loop_test_paths(block).items():
+            try:
+                self._verify_control_file(path)
+                records.append(read_loop_test_file(path))
+            except DataFormatError as exc:
+                if not any(d.path == path for d in self._damaged_tests):
+                    self._damaged_tests.append(DamagedPoint(block, index, path, str(exc)))
+                log.warning("skipping damaged closed-loop test %d of %s: %s", index + 1, block, exc)
+        return records
+
+    def damaged_loop_tests(self) -> list[DamagedPoint]:
+        """Closed-loop test files found damaged so far by :meth:`loop_tests` (``point_index``: the test's)."""
+        return list(self._damaged_tests)
 
     def record_event(self, kind: str, **fields: Any) -> None:
         """Append an event to the journal (durable on return). ``kind`` must be one of EVENT_KINDS.

@@ -15,6 +15,7 @@ import numpy as np
 
 from labstand.archive import SessionArchive
 from labstand.archive.loopfile import LoopTestRecord
+from labstand.errors import DataFormatError
 from labstand.control.ringdown import envelope
 from labstand.report import plots
 from labstand.report.page import Page, Table
@@ -124,13 +125,20 @@ def add_closed_loop_section(page: Page, archive: SessionArchive, renderer: Rende
     page.heading("Closed loop: the controller on the stand")
     any_block = False
     for block in archive.blocks():
-        attrs = _design_attrs(archive, block)
+        try:
+            attrs = _design_attrs(archive, block)
+        except DataFormatError as exc:
+            page.note(f"{block}: the stored controller cannot be used ({exc}); the block is left out.")
+            continue
         if attrs is None:
             page.note(f"{block}: no controller was designed (the block was not reached).")
             continue
         any_block = True
         design = attrs["design"]
         records = archive.loop_tests(block)
+        damaged = [d for d in archive.damaged_loop_tests() if d.block == block]
+        if damaged:
+            page.note(f"{block}: damaged test files, left out below: " + "; ".join(d.reason for d in damaged))
         page.heading(f"{block}: {design.get('chosen', {}).get('label', '')}", 3)
         page.paragraph(str(design.get("verdict", "")))
         chosen = design.get("chosen", {})
