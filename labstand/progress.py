@@ -42,6 +42,13 @@ def _in_notebook(tqdm_class: type) -> bool:
     return tqdm_class.__module__.startswith("tqdm.notebook")
 
 
+def _is_terminal(stream: Any) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):
+        return False
+
+
 @contextlib.contextmanager
 def bar(total: int | None = None, *, desc: str, unit: str = "step", file: Any = None) -> Iterator[Any]:
     """An open progress bar (a ``tqdm`` object: ``update(n)``, ``set_postfix_str(text)``).
@@ -57,19 +64,12 @@ def bar(total: int | None = None, *, desc: str, unit: str = "step", file: Any = 
     file : text stream, optional
         Where to draw (default stderr); a bar is drawn only if it is a terminal (or in Jupyter).
     """
-    from tqdm.auto import tqdm  # only when a bar is opened: `labstand --version` stays light
-
     stream = sys.stderr if file is None else file
-    nested = _current.get() is not None
-    if not _enabled.get() or nested:
-        show = False
-    elif _in_notebook(tqdm):
-        show = True
+    show = _enabled.get() and _current.get() is None and ("ipykernel" in sys.modules or _is_terminal(stream))
+    if show:
+        from tqdm.auto import tqdm  # only when a bar is drawn: tqdm.auto looks for IPython widgets (~0.3 s)
     else:
-        try:
-            show = bool(stream.isatty())
-        except (AttributeError, ValueError):
-            show = False
+        from tqdm.std import tqdm
     kwargs: dict[str, Any] = {} if _in_notebook(tqdm) else {"file": stream}
     meter = tqdm(total=total, desc=desc, unit=unit, disable=not show, leave=False, dynamic_ncols=True, **kwargs)
     token = _current.set(meter)  # a nested bar (drawn or not) takes the advance() calls of its own work

@@ -15,6 +15,7 @@ kill -9 at any instant loses at most the point in progress. The journal tells th
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import logging
@@ -265,16 +266,41 @@ def _journalled_digests(events: Sequence[Mapping[str, Any]]) -> dict[tuple[str, 
     return digests
 
 
+def _stamp(path: Path) -> tuple[int, int, int, int, int]:
+    st = path.stat()
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns
+
+
+def _sha256_of(path: Path) -> str:
+    """The file's SHA-256, from this process's cache while the file is unchanged."""
+    stamp = _stamp(path)
+    digest = _HASHED_FILES.get(stamp)
+    if digest is None:
+        digest = _HASHED_FILES[stamp] = atomic.file_sha256(path)
+    return digest
+
+
+def _prefetch_sha256(paths: Sequence[Path]) -> None:
+    """Hash files into the cache on all cores (hashlib releases the GIL): a dry run's 141 MB take 0.55 s
+    on one core of this machine. Errors are left for the caller's own check to report."""
+    todo = [p for p in paths if p.is_file()]
+    if len(todo) < 2:
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(path: Path) -> None:
+        with contextlib.suppress(OSError):
+            _sha256_of(path)
+
+    with ThreadPoolExecutor(max_workers=min(len(todo), os.cpu_count() or 1, 4)) as pool:
+        list(pool.map(one, todo))
+
+
 def _check_sha256(path: Path, expected: str) -> None:
     """Raise DataFormatError unless the file's SHA-256 is ``expected`` (hashed once per process while the
     file is unchanged)."""
     try:
-        st = path.stat()
-        stamp = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
-        actual = _HASHED_FILES.get(stamp)
-        if actual is None:
-            actual = atomic.file_sha256(path)
-            _HASHED_FILES[stamp] = actual
+        actual = _sha256_of(path)
     except OSError as exc:
         raise DataFormatError(f"{path}: cannot be read ({exc.strerror or exc})") from exc
     if actual != expected:
@@ -520,7 +546,9 @@ class SessionArchive:
             if name not in plan_blocks:
                 raise DataFormatError(f"{self.directory / BLOCKS_DIR / name}: block not in the plan "
                                       f"({', '.join(self.plan.block_names)})")
-            for index, path in self._point_paths(name).items():
+            paths = self._point_paths(name)
+            _prefetch_sha256([p for i, p in paths.items() if (name, i) in self._digests and p not in self._summaries])
+            for index, path in paths.items():
                 self._summary(name, index, path)
 
     def _summary(self, block: str, index: int, path: Path) -> dict[str, Any] | None:
@@ -597,6 +625,7 @@ class SessionArchive:
         if path.exists():
             raise ArchiveError(f"{path} already exists; a finished point is never overwritten")
         digest = write_point_file(path, record)
+        _HASHED_FILES[_stamp(path)] = digest   # a report opening the archive in this process need not hash it
         self.record_event("point_done", block=record.block, point_index=record.point_index, x_m=record.x_m,
                           status=record.status, reason=record.reason, retries=record.retries,
                           min_coherence=record.min_coherence, tension_before_N=record.tension_before_N,
