@@ -91,24 +91,62 @@ def db_limits(levels: Sequence[np.ndarray], span_dB: float = 100.0) -> tuple[flo
     return max(float(finite.min()), top - span_dB) - 3.0, top + 5.0
 
 
+def _four_digit_table() -> tuple[np.ndarray, np.ndarray]:
+    n = np.arange(10000)
+    digits = (n[:, None] // np.array([1000, 100, 10, 1])) % 10 + ord("0")
+    significant = n[:, None] >= np.array([1000, 100, 10, 1])
+    significant[:, 3] = True                            # 0 is written as "0"
+    return digits.astype(np.uint8), significant
+
+
+_FOUR_DIGITS, _SIGNIFICANT = _four_digit_table()
+
+
+def int_text(values: np.ndarray) -> str:
+    """Integers as decimal text separated by spaces: the same text as ``" ".join(map(str, values))``,
+    assembled by numpy from a table of four-digit groups (two integer divisions per number, where
+    ``str`` pays a Python call), for the hundreds of thousands of coordinates of a page."""
+    v = np.asarray(values, dtype=np.int64).ravel()
+    if v.size == 0:
+        return ""
+    magnitude = np.abs(v)
+    if magnitude.max() >= 10 ** 8:
+        return " ".join(map(str, v.tolist()))
+    high, low = np.divmod(magnitude, 10000)
+    cells = np.empty((v.size, 10), dtype=np.uint8)
+    mask = np.empty((v.size, 10), dtype=bool)
+    cells[:, 0], mask[:, 0] = ord("-"), v < 0
+    cells[:, 1:5], mask[:, 1:5] = _FOUR_DIGITS[high], _SIGNIFICANT[high] & (high > 0)[:, None]
+    cells[:, 5:9], mask[:, 5:9] = _FOUR_DIGITS[low], _SIGNIFICANT[low] | (high > 0)[:, None]
+    cells[:, 9], mask[:, 9] = ord(" "), True
+    return cells[mask].tobytes()[:-1].decode("ascii")
+
+
 def _envelope(px: np.ndarray, py: np.ndarray) -> np.ndarray:
     """Indices of the points that draw the same polyline at this resolution: in each pixel column its
-    first, lowest, highest and last point, in order. A 16 k-line FRF across a 600-pixel panel becomes
-    at most 2 400 points, and the page's size and drawing time scale with the panel, not the data."""
+    first, lowest, highest and last point, in order; a column the line crosses within one pixel keeps
+    its first point only. A 16 k-line FRF across a 600-pixel panel becomes at most 2 400 points, and the
+    page's size and drawing time scale with the panel, not the data."""
     if px.size <= 4 * (abs(float(px[-1]) - float(px[0])) + 2):
         return np.arange(px.size)
     column = np.floor(px).astype(np.int64)
     starts = np.flatnonzero(np.r_[True, column[1:] != column[:-1]])
-    ends = np.r_[starts[1:], px.size] - 1
+    counts = np.diff(np.r_[starts, px.size])
+    ends = starts + counts - 1
     lowest = np.minimum.reduceat(py, starts)
     highest = np.maximum.reduceat(py, starts)
     # the first index in each column reaching its lowest / highest value
     order = np.arange(px.size)
-    at_low = np.where(py == np.repeat(lowest, np.diff(np.r_[starts, px.size])), order, px.size)
-    at_high = np.where(py == np.repeat(highest, np.diff(np.r_[starts, px.size])), order, px.size)
-    low_index = np.minimum.reduceat(at_low, starts)
-    high_index = np.minimum.reduceat(at_high, starts)
-    return np.unique(np.concatenate([starts, ends, low_index, high_index]))
+    low_index = np.minimum.reduceat(np.where(py == np.repeat(lowest, counts), order, px.size), starts)
+    high_index = np.minimum.reduceat(np.where(py == np.repeat(highest, counts), order, px.size), starts)
+    # per column: first, the extremes in the order they come, last (each within [first, last], so the
+    # rows are in order and one pass removes repeats; no sort)
+    rows = np.column_stack([starts, np.minimum(low_index, high_index), np.maximum(low_index, high_index), ends])
+    flat = highest - lowest < 1.0
+    rows[flat, 1:] = starts[flat, None]
+    rows[-1, 3] = px.size - 1
+    keep = rows.ravel()
+    return keep[np.r_[True, keep[1:] != keep[:-1]]]
 
 
 class Panel:
@@ -174,7 +212,7 @@ class Panel:
                 continue
             keep = piece[_envelope(px[piece], py[piece])]
             coords = np.column_stack([px[keep], py[keep]]) * _Q
-            text = " ".join(map(str, np.rint(coords).astype(np.int64).ravel().tolist()))
+            text = int_text(np.rint(coords))
             self._items.append(f'<polyline {attrs} points="{text}">{tip}</polyline>')
 
     def markers(self, xs: np.ndarray, ys: np.ndarray, color: str, *, radius: float = 3.0, label: str = "",

@@ -447,3 +447,17 @@ def test_svg_lines_keep_every_pixel_columns_extremes_with_fewer_points():
         assert py[kept].min() == py[inside].min() and py[kept].max() == py[inside].max()
     few = np.linspace(0.0, 100.0, 50)
     assert np.array_equal(_envelope(few, few), np.arange(50))     # a line with few points is left alone
+    # a smooth line keeps one point per pixel column it crosses within a pixel, and stays within a pixel
+    smooth = 200.0 + 40.0 * np.sin(px / 100.0)
+    keep = _envelope(px, smooth)
+    assert keep.size < 1.3 * 602 and keep[-1] == px.size - 1
+    assert np.max(np.abs(np.interp(px, px[keep], smooth[keep]) - smooth)) < 1.0
+
+
+def test_svg_integer_text_is_what_str_writes():
+    from labstand.svgchart import int_text
+
+    rng = np.random.default_rng(5)
+    values = np.r_[0, -1, 9, 10, -10, 10000, -10001, 99999999, -99999999, rng.integers(-10 ** 8 + 1, 10 ** 8, 2000)]
+    assert int_text(values) == " ".join(map(str, values.tolist()))
+    assert int_text(np.array([10 ** 9, -3])) == "1000000000 -3" and int_text(np.array([], dtype=int)) == ""
