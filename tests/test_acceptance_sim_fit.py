@@ -62,7 +62,7 @@ def test_fit_recovers_the_simulated_truth(day, fit):
         inside += lo <= value <= hi
         assert lo - (hi - lo) / 2 <= value <= hi + (hi - lo) / 2, (name, lo, value, hi)
     assert inside >= 3
-    assert r.bootstrap_resampled_bursts
+    assert not r.bootstrap_resampled_bursts  # points only by default: their residuals carry their noise
     # each point at its own tension: the slip and the creep, point by point, to a few mN
     own = np.array([day.point_truth_N(p.x_m, CASE.averages) for p in r.points])
     fitted = r.parameter("tension_N").value + np.array([p.tension_offset_N for p in r.points])
@@ -75,6 +75,20 @@ def test_fit_recovers_the_simulated_truth(day, fit):
     # split in two), so the table's MACs are low; the fit, point by point, does not depend on them
     assert [m.model_mode for m in r.modes] == [1, 2, 3]
     assert not any(p.at_bound for p in r.parameters)
+
+
+def test_resampling_bursts_too_counts_the_noise_twice(day, fit):
+    # points alone: each point's residual carries its own noise, so the replicates see it once, plus the
+    # model-form term; resampling the bursts as well adds that noise again (Davison and Hinkley 1997, sec. 3.8):
+    # wider intervals (+14 to +33 % here), which is why the default resamples points only
+    both = fit_archive(day.archive, n_elements=N_ELEMENTS, resample_bursts=True, bootstrap=400).result
+    points = fit_archive(day.archive, n_elements=N_ELEMENTS, bootstrap=400).result
+    assert both.bootstrap_resampled_bursts and not points.bootstrap_resampled_bursts
+    for name in ("patch_position_m", "kv_scale", "actuator_scale"):
+        p, q = points.parameter(name), both.parameter(name)
+        width_points, width_both = np.diff(p.interval_95)[0], np.diff(q.interval_95)[0]
+        assert width_points >= 0.9 * 2 * 1.96 * p.std_model_form, name
+        assert width_both > 1.05 * width_points, name
 
 
 def test_the_bare_strips_damping_is_reported_as_not_identifiable(day):

@@ -127,9 +127,12 @@ def test_bad_input_names_the_key():
         identify_modes(F_HZ, np.ones((2, 5)))
 
 
-# Python 3.10 has no numpy >= 2.3: with the LAPACK of numpy <= 2.2 the LSCF chart at order 60 puts the
-# 4128 Hz pole into the cluster of its 4164 Hz neighbour (0.9 % apart), and only 4164 Hz is reported.
-# A fragility of the clustering of close pairs (labstand.fit.modal_id.select_poles), not of the data.
+# The close pair 4128/4164 Hz (0.9 % apart) comes out as two stable clusters from order ~60 on; at 60 itself
+# only by the luck of rounding: the same normal equations formed from their Toeplitz lags (other rounding, same
+# maths) lose the 4128 Hz pole at orders 58-60, and so does numpy <= 2.2's LAPACK, so the chart goes to 70,
+# where either resolves it. Python 3.10 has no numpy >= 2.3: with its LAPACK the pair merged at order 60 (not
+# checked at 70), hence the non-strict xfail. A fragility of the clustering of close pairs
+# (labstand.fit.modal_id.select_poles), not of the data.
 @needs_impact
 @pytest.mark.xfail(np.lib.NumpyVersion(np.__version__) < "2.3.0", strict=False,
                    reason="close pair 4128/4164 Hz merges with numpy <= 2.2's LAPACK (see the comment)")
@@ -138,7 +141,7 @@ def test_real_impact_data_isolated_modes():
     from labstand.signals import reprocess_time_data
 
     est = reprocess_time_data(read_npy_records(IMPACT, drive_unit="N", response_units=("m/s^2",)))
-    result = identify_modes(est.f_Hz, est.H, band_Hz=(600.0, 4800.0), max_order=60, coherence=est.coherence)
+    result = identify_modes(est.f_Hz, est.H, band_Hz=(600.0, 4800.0), max_order=70, coherence=est.coherence)
     for expected in (900.0, 2640.0, 4392.0):  # the isolated peaks
         nearest = result.frequencies_Hz[np.argmin(np.abs(result.frequencies_Hz - expected))]
         assert nearest == pytest.approx(expected, rel=0.005)

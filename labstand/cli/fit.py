@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 
 from labstand.cli.common import (add_band_option, add_command, check_band, checked_path, emit_json, finite_float,
@@ -69,8 +70,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--loss-scale", type=finite_float, default=3.0, metavar="C",
                    help="a point beyond C x the median point's RMS residual is down-weighted (default 3)")
     p.add_argument("--bootstrap", type=nonnegative_int, default=200, metavar="N",
-                   help="bootstrap replicates over points and bursts for the 95 %% intervals (0: none; "
-                        "200 cost ~0.3 s)")
+                   help="bootstrap replicates over points for the 95 %% intervals (0: none; 200 cost ~0.1 s)")
+    p.add_argument("--resample-bursts", action="store_true",
+                   help="archive: the bootstrap also resamples each point's raw bursts (reads every burst; "
+                        "counts the noise twice, so its intervals are conservative: see README, error bars)")
     p.add_argument("--no-identifiability", action="store_true",
                    help="fit every free parameter even when the data cannot pin it down")
     p.add_argument("--jacobian", choices=("analytic", "fd"), default="analytic",
@@ -129,7 +132,22 @@ def _fmt_std(value: float, std: float) -> str:
     return f"{value:.6g} ± {std:.2g}" if math.isfinite(std) else f"{value:.6g} (exact fit, no std)"
 
 
+def _one_blas_thread() -> None:
+    """One BLAS thread for this process unless the caller chose otherwise (set before numpy loads).
+
+    The fit's matrices are small (band LUs of ~130 unknowns, 40 x 40 LSCF blocks): a second thread gains
+    nothing, and on a shared machine threads waiting for each other's cores cost 10x (bench/bench_fit.py
+    runs the dry-run fit both ways)."""
+    if "numpy" in sys.modules:
+        return
+    from labstand.campaign.engine import BLAS_THREAD_VARIABLES
+
+    for name in BLAS_THREAD_VARIABLES:
+        os.environ.setdefault(name, "1")
+
+
 def cmd_fit(args: argparse.Namespace) -> int:
+    _one_blas_thread()
     if args.frequencies:
         return _fit_table(args)
     if not args.archive:
@@ -157,7 +175,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
                    identifiability=not args.no_identifiability, jacobian=args.jacobian)
     x_m = parse_x_mm(args.x_mm)
     if source_kind(args.archive) == "archive" and x_m is None and args.tension_N is None:
-        fit = fit_archive(args.archive, block=args.block, estimator=args.estimator, **options)
+        fit = fit_archive(args.archive, block=args.block, estimator=args.estimator,
+                          resample_bursts=args.resample_bursts, **options)
     else:
         sets = read_frf_source(args.archive, blocks=[args.block] if args.block and source_kind(args.archive) ==
                                "archive" else None, estimator=args.estimator, geometry=args.geometry).sets

@@ -166,23 +166,29 @@ def _weights(coherence, H: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 class _LscfSystem:
-    """Per-output blocks of the LSCF normal equations at the maximum order, reused for every order."""
+    """Per-output blocks of the LSCF normal equations at the maximum order, reused for every order.
+
+    With the basis ``z^k = exp(i k omega dt)`` every block is Toeplitz: ``R[j, k] = Re sum_f w^2
+    z^(k-j)`` depends on ``k - j`` only (likewise ``S`` and ``T``), so the blocks come from the
+    ``2 n + 1`` lagged sums of each output, ``O(n_out n_f n)`` instead of the ``O(n_out n_f n^2)`` of
+    forming ``X^H X`` (Verboven, *Frequency-domain system identification for modal analysis*, 2002,
+    sec. 4.3.2): a 20-point FRF of 5 000 lines at order 40 in ~10 ms instead of ~0.5 s.
+    """
 
     def __init__(self, f: np.ndarray, H: np.ndarray, W: np.ndarray, max_order: int, dt: float) -> None:
         omega = 2 * np.pi * f
         self.dt = dt
-        self.Z = np.exp(1j * np.outer(omega * dt, np.arange(max_order + 1)))  # (n_f, n+1)
-        n_out = H.shape[0]
         n1 = max_order + 1
-        self.R = np.empty((n_out, n1, n1))
-        self.S = np.empty((n_out, n1, n1))
-        self.T = np.empty((n_out, n1, n1))
-        for o in range(n_out):
-            X = W[o][:, None] * self.Z
-            Y = -(W[o] * H[o])[:, None] * self.Z
-            self.R[o] = (X.conj().T @ X).real
-            self.S[o] = (X.conj().T @ Y).real
-            self.T[o] = (Y.conj().T @ Y).real
+        E = np.exp(1j * np.outer(omega * dt, np.arange(n1)))    # (n_f, n+1): z^m for the lags m >= 0
+        W2 = W * W
+        r = (W2 @ E).real                                          # sum w^2 cos(m omega dt)
+        t = ((W2 * np.abs(H) ** 2) @ E).real
+        s_pos = -((W2 * H) @ E).real                               # S at lag k - j = m >= 0
+        s_neg = -((W2 * H.conj()) @ E).real                        # ... and at lag -m
+        lag = np.arange(n1)[None, :] - np.arange(n1)[:, None]     # k - j
+        self.R = r[:, np.abs(lag)]
+        self.T = t[:, np.abs(lag)]
+        self.S = np.where(lag >= 0, s_pos[:, np.clip(lag, 0, None)], s_neg[:, np.clip(-lag, 0, None)])
 
     def solve(self, order: int) -> tuple[np.ndarray, np.ndarray]:
         """Denominator alpha (order+1,) with alpha[-1] = 1, and numerators beta (n_out, order+1)."""

@@ -45,6 +45,7 @@ The patch region (same width) is loaded in the same way. ``density_kg_m3 = 0`` i
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -139,6 +140,10 @@ class AirLoad:
     two_d_mass_kg_m: float
 
 
+_LOAD_CACHE: OrderedDict[tuple, AirLoad] = OrderedDict()
+_LOAD_CACHE_SIZE = 16
+
+
 def air_load(*, density_kg_m3: float, viscosity_Pa_s: float, width_m: float, mass_per_length_kg_m: float,
              tension_N: float, bending_stiffness_Nm2: float, wavenumbers_1_m: np.ndarray,
              tolerance: float = 1e-12, max_iterations: int = 20) -> AirLoad:
@@ -146,8 +151,31 @@ def air_load(*, density_kg_m3: float, viscosity_Pa_s: float, width_m: float, mas
 
     omega_n solves omega^2 (rho A + m(k_n, omega)) = T k_n^2 + EI k_n^4 (a fixed point: m depends on
     omega only through the small viscous part, so it converges fast: iterated to ``tolerance``).
+
+    The last few loads are kept (their arrays read-only): a fit asks for the same tension again and
+    again (the patch position's numerical derivative, the tension's own derivatives), and the load
+    depends on nothing a fit moves but the tension.
     """
     k = np.asarray(wavenumbers_1_m, dtype=float)
+    key = (float(density_kg_m3), float(viscosity_Pa_s), float(width_m), float(mass_per_length_kg_m),
+           float(tension_N), float(bending_stiffness_Nm2), k.tobytes(), float(tolerance), int(max_iterations))
+    hit = _LOAD_CACHE.get(key)
+    if hit is not None:
+        _LOAD_CACHE.move_to_end(key)
+        return hit
+    load = _air_load(density_kg_m3, viscosity_Pa_s, width_m, mass_per_length_kg_m, tension_N,
+                     bending_stiffness_Nm2, k.copy(), tolerance, max_iterations)
+    for array in (load.wavenumbers_1_m, load.frequencies_Hz, load.added_mass_kg_m, load.damping_Ns_m2):
+        array.flags.writeable = False
+    _LOAD_CACHE[key] = load
+    while len(_LOAD_CACHE) > _LOAD_CACHE_SIZE:
+        _LOAD_CACHE.popitem(last=False)
+    return load
+
+
+def _air_load(density_kg_m3: float, viscosity_Pa_s: float, width_m: float, mass_per_length_kg_m: float,
+              tension_N: float, bending_stiffness_Nm2: float, k: np.ndarray, tolerance: float,
+              max_iterations: int) -> AirLoad:
     two_d = math.pi * density_kg_m3 * width_m ** 2 / 4.0
     if density_kg_m3 == 0.0:
         zero = np.zeros_like(k)

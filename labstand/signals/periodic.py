@@ -22,7 +22,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import brentq
 
 from labstand.errors import ConfigError
 
@@ -74,6 +73,8 @@ def multisine_period(f_start_Hz: float, f_stop_Hz: float, fs_Hz: float, n_period
     if rising.size == 0:  # pragma: no cover - a zero-mean periodic signal always crosses upward
         raise ConfigError("the multisine has no zero crossing", key="phase_seed", value=seed)
     i = int(rising[0])
+    from scipy.optimize import brentq  # scipy.optimize costs ~0.3 s to import; kept_periods (a fit) needs none of it
+
     u0 = brentq(value, i / fine, (i + 1) / fine, xtol=1e-15)
     shifted = phases + 2.0 * np.pi * lines * u0
     spectrum = np.zeros(n_period // 2 + 1, dtype=complex)
