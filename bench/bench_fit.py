@@ -20,6 +20,7 @@ import argparse
 import contextlib
 import io
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -29,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from labstand.archive import ArchivePlan, Attempt, BurstData, FrfData, PointRecord, SessionArchive, block_name, utc_now
+from labstand.campaign.engine import BLAS_THREAD_VARIABLES
 from labstand.fit.archive_fit import fit_archive
 from labstand.fit.frequencies import fit_frequency_table, paper_table
 from labstand.fit.frf_model import FrfModel
@@ -166,8 +168,9 @@ def evaluation_costs(repeat: int) -> None:
           f"{5 * t_old / t_jac:.0f} x the analytic Jacobian)")
 
 
-def process_time(argv: list[str], repeat: int) -> tuple[float, dict]:
-    t, proc = best_of_with_result(lambda: subprocess.run(argv, capture_output=True, text=True, cwd=ROOT), repeat)
+def process_time(argv: list[str], repeat: int, env: dict | None = None) -> tuple[float, dict]:
+    t, proc = best_of_with_result(lambda: subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, env=env),
+                                  repeat)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(argv)} failed: {proc.stderr}")
     return t, json.loads(proc.stdout) if proc.stdout.strip().startswith("{") else {}
@@ -228,8 +231,18 @@ def main() -> None:
             t_imp, _ = best_of_with_result(lambda: subprocess.run(
                 [sys.executable, "-c", "import labstand.cli.fit, labstand.fit.archive_fit"], check=True), args.repeat)
             print(f"labstand fit <dry-run archive> --json: {t_dry:.2f} s wall (target <= 2 s), of which start-up and "
-                  f"imports {t_imp:.2f} s; elapsed_s {doc['elapsed_s']:.2f} s; "
+                  f"imports {t_imp:.2f} s; elapsed_s {doc['elapsed_s']:.2f} s (fit {doc['fit_elapsed_s']:.2f} s); "
                   + ", ".join(f"{k} {v['value']:.6g}" for k, v in doc["parameters"].items()))
+            # what the defaults save: the command runs on one BLAS thread unless the environment says otherwise
+            # (here: two, this machine's cores), and the bootstrap reads no raw burst unless asked to
+            threads = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARIABLES}
+            threads.update({k: "2" for k in BLAS_THREAD_VARIABLES})
+            t_thr, doc_thr = process_time([sys.executable, "-m", "labstand.cli", "fit", str(out), "--json"],
+                                          args.repeat, env=threads)
+            t_bursts, doc_b = process_time([sys.executable, "-m", "labstand.cli", "fit", str(out), "--json",
+                                            "--resample-bursts"], args.repeat)
+            print(f"  the same with 2 BLAS threads: {t_thr:.2f} s wall (elapsed_s {doc_thr['elapsed_s']:.2f} s); "
+                  f"with --resample-bursts: {t_bursts:.2f} s wall (elapsed_s {doc_b['elapsed_s']:.2f} s)")
 
     for cal in ([10.5], None):
         t_tab, res = best_of_with_result(lambda: fit_frequency_table(paper_table(), calibrate_on=cal), args.repeat)

@@ -13,11 +13,14 @@ and reports which of them the data can identify.
 
 ``--fidelity default`` runs the rig file as it is; ``high`` sets ``[daq.world] oversample = 16`` and
 ``n_modes = 127`` (every mode of the 128-element world). The default simulation has two errors of its
-own that a real rig does not: its velocity carries the first-order hold's sinc^2(f / (oversample fs))
-while its monitor does not (-0.26 % at 220 Hz, -0.44 % at 287 Hz with oversample 4), and its 30-mode
-time response leaves out the damping coupling to the higher modes (+1.7 mrad of phase). Both lie
-below the noise of a line but are the same at every line and point, so no fit can see them in its
-residual; ``high`` removes them, so that what the table measures is the fit.
+own: its velocity carries the first-order hold's sinc^2(f / (oversample fs)) while its monitor does not
+(-0.26 % at 220 Hz, -0.44 % at 287 Hz with oversample 4: the analog filter's first-order-hold
+discretisation is exact for the piecewise-linear drive, not for the smooth velocity), and its 30-mode
+time response leaves out the damping coupling to the higher modes (+1.7 mrad of phase). Both lie below
+the noise of a line but are the same at every line and point. A real chain has errors of the same form
+(two channels' filters never match: a log-gain ~ f^2 and a delay), so the fit models them
+(``chain_response``, on by default); ``high`` removes the simulator's, so that what the table measures
+is the fit. ``--no-chain`` fits without the chain's terms, as before.
 
 Acceptance (issue 15): tension within 0.1 %, patch position within 0.1 mm, Kelvin-Voigt within 2 %,
 actuator within 0.5 % in every case; the true value inside the 95 % interval for >= 90 % of the fitted
@@ -49,7 +52,7 @@ def error(name: str, value: float, truth: float) -> float:
     return (value - truth) * 1e3 if name == "patch_position_m" else 100.0 * (value / truth - 1.0)
 
 
-def run(fidelity: str, directory: Path) -> tuple[list[dict], float]:
+def run(fidelity: str, directory: Path, chain: bool = True, bursts: bool = False) -> tuple[list[dict], float]:
     rows = []
     for k, case in enumerate(CASES):
         if fidelity == "high":
@@ -58,7 +61,7 @@ def run(fidelity: str, directory: Path) -> tuple[list[dict], float]:
         run_ = run_case(case, directory / f"{fidelity}{k}")
         t_run = time.perf_counter() - t0
         t0 = time.perf_counter()
-        fit = fit_archive(run_.archive)
+        fit = fit_archive(run_.archive, chain_response=chain, resample_bursts=bursts)
         t_fit = time.perf_counter() - t0
         r = fit.result
         truth = {"tension_N": run_.block_truth_N([p.x_m for p in r.points]), "patch_position_m": case.edge_m,
@@ -69,7 +72,7 @@ def run(fidelity: str, directory: Path) -> tuple[list[dict], float]:
         for p in r.parameters:
             lo, hi = p.interval_95
             row[p.name] = (error(p.name, p.value, truth[p.name]), lo <= truth[p.name] <= hi)
-        ext = fit_archive(run_.archive, free=EXTENDED, bootstrap=0)
+        ext = fit_archive(run_.archive, free=EXTENDED, bootstrap=0, chain_response=chain)
         row["not_identifiable"] = ext.result.not_identifiable
         kvp = ext.result.parameter("kv_patch_Pa_s")
         row["kv_patch"] = error("kv_patch", kvp.value, case.kv_factor * NOMINAL_PATCH_KV_PA_S)
@@ -114,6 +117,8 @@ def summary(rows: list[dict], fidelity: str) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fidelity", choices=("default", "high", "both"), default="both")
+    ap.add_argument("--no-chain", action="store_true", help="fit without the measurement chain's terms")
+    ap.add_argument("--resample-bursts", action="store_true", help="the bootstrap resamples bursts as well")
     args = ap.parse_args()
     fidelities = ("default", "high") if args.fidelity == "both" else (args.fidelity,)
     with tempfile.TemporaryDirectory() as tmp:
@@ -121,7 +126,7 @@ def main() -> None:
         for fidelity in fidelities:
             print(f"-- simulated rig fidelity: {fidelity}")
             print(HEADER)
-            results[fidelity], _ = run(fidelity, Path(tmp))
+            results[fidelity], _ = run(fidelity, Path(tmp), chain=not args.no_chain, bursts=args.resample_bursts)
         for fidelity, rows in results.items():
             summary(rows, fidelity)
 

@@ -14,6 +14,7 @@ bench/bench_fit_acceptance.py for what the default settings add) and the fit use
 elements; bench/bench_fit_acceptance.py runs six such days at 128 elements.
 """
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,7 @@ import pytest
 from fit_cases import NOMINAL_PATCH_KV_PA_S, SimCase, run_case
 from labstand.archive import SessionArchive
 from labstand.fit import fit_archive
-from labstand.model import StripModel
+from labstand.model import StripDesign, StripModel
 from labstand.report.modal import drive_scale
 
 CASE = SimCase("acceptance", seed=94, nominal_N=9.6, loadcell_offset_N=0.2, edge_m=0.018, kv_factor=2.0,
@@ -103,6 +104,21 @@ def test_the_bare_strips_damping_is_reported_as_not_identifiable(day):
     # < 0.2 %), so the model-form std stays of the order of the white-noise one (0.6x here: the periodic
     # records' residual is nearly white)
     assert np.isfinite(patch.std_model_form) and 0.3 * patch.std < patch.std_model_form < 3 * patch.std
+
+
+def test_the_patch_stiffness_is_identifiable_and_found_from_a_wrong_start(day):
+    # unlike the bare strip's damping, the patch's stiffness moves the modes apart: x2 shifts them by +1.0,
+    # +1.8 and +1.5 % (a tension change moves all three alike), against frequencies known to ~1e-5; so the
+    # FRFs pin it to ~1e-4 although it correlates with the tension (-0.95 on the dry run), and a fit started
+    # 50 % off comes back to the world's value
+    start = StripDesign().with_tension(CASE.nominal_N)
+    start = replace(start, patch=replace(start.patch, stiffness_scale=1.5))
+    r = fit_archive(day.archive, n_elements=N_ELEMENTS, design=start, bootstrap=0,
+                    free="tension,patch_position,kv_patch,patch_stiffness,actuator").result
+    stiffness = r.parameter("patch_stiffness_scale")
+    assert stiffness.identifiable and not stiffness.at_bound
+    assert stiffness.value == pytest.approx(1.0, abs=max(5 * stiffness.std_model_form, 2e-3))
+    assert stiffness.std < 2e-3
 
 
 def test_measured_and_model_levels_agree_through_the_drive_reference(day, fit):

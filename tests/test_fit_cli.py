@@ -68,7 +68,8 @@ def test_archive_fit_json(capsys, tmp_path):
                        "--band", "5,325", "--tension-prior", "10.2,0.1", "--json")
     assert code == 0
     doc = strict_json(out)
-    assert set(doc["parameters"]) == {"tension_N", "patch_position_m", "kv_scale", "actuator_scale"}
+    assert set(doc["parameters"]) == {"tension_N", "patch_position_m", "kv_scale", "actuator_scale",
+                                      "chain_log_gain_at_top_Np", "chain_delay_s"}
     t = doc["parameters"]["tension_N"]
     assert t["unit"] == "N" and t["value"] == pytest.approx(10.2, rel=0.01) and t["std"] > 0
     assert doc["parameters"]["kv_scale"]["value"] == pytest.approx(2.0, rel=0.1)

@@ -11,7 +11,7 @@ from labstand.archive import ArchivePlan, Attempt, BurstData, FrfData, PointReco
 from labstand.errors import ConfigError
 from labstand.fit.archive_fit import fit_archive
 from labstand.fit.parameters import ParameterVector, parse_free
-from labstand.fit.update import TensionPrior, fit_frfs
+from labstand.fit.update import CHAIN_NAMES, TensionPrior, fit_frfs
 from labstand.model import StripDesign, StripModel
 
 X_M = np.linspace(0.01, 0.208, 20)
@@ -76,7 +76,11 @@ def test_uncertainties_cover_the_truth(fitted):
     # most (the 64-element fitting model differs from the 256-element truth by ~1e-4 in frequency)
     assert 0.5 < fitted.sigma < 3.0
     assert abs(p["tension_N"].value - 9.4) < 0.01 * 9.4
-    assert fitted.covariance.shape == (4, 4)
+    # the four parameters, then the measurement chain's log-gain and delay (fitted too, by default)
+    assert fitted.fitted_names[4:] == CHAIN_NAMES and fitted.covariance.shape == (6, 6)
+    for q in fitted.chain:  # the synthetic FRFs have a perfect chain
+        lo, hi = q.interval_95 if np.isfinite(q.interval_95[0]) else (q.value - 3 * q.std, q.value + 3 * q.std)
+        assert lo - 3 * q.std <= 0.0 <= hi + 3 * q.std, q
     table = fitted.as_dict()
     assert set(table["parameters"]["tension_N"]) >= {"value", "std", "unit"}
     assert set(table["modes"][0]) >= {"frequency_Hz", "damping_ratio", "model_frequency_Hz", "mac"}
@@ -284,7 +288,7 @@ def test_a_parameter_below_the_noise_is_held_at_its_prior():
     assert not strip.identifiable and strip.value == NOMINAL.kv_damping_Pa_s and not strip.at_bound
     assert "not identifiable" in strip.note and "factor 2" in strip.note
     assert res.not_identifiable == ("kv_strip_Pa_s",)
-    assert "kv_strip_Pa_s" not in res.fitted_names and res.correlation.shape == (4, 4)
+    assert "kv_strip_Pa_s" not in res.fitted_names and res.correlation.shape == (6, 6)  # 4 + the chain's 2
     patch = res.parameter("kv_patch_Pa_s")
     assert patch.identifiable and patch.value == pytest.approx(2 * NOMINAL.patch.kv_damping_Pa_s, rel=0.01)
     # holding the strip's term at its prior (truth: twice that) widens the patch's model-form error bar

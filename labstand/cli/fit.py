@@ -76,6 +76,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "counts the noise twice, so its intervals are conservative: see README, error bars)")
     p.add_argument("--no-identifiability", action="store_true",
                    help="fit every free parameter even when the data cannot pin it down")
+    p.add_argument("--no-chain-response", action="store_true",
+                   help="take the measurement chain as flat: fit no log-gain ~ f^2 and no delay common to every "
+                        "point (by default both are fitted; a flat gain error is in 'actuator' either way)")
     p.add_argument("--jacobian", choices=("analytic", "fd"), default="analytic",
                    help="model sensitivities: analytic (default) or finite differences (slower; for comparison)")
     p.add_argument("--air-density", type=_non_negative, default=None, metavar="KG_M3",
@@ -172,7 +175,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
                    tension_prior=_prior(args.tension_prior), n_elements=args.elements or DEFAULT_ELEMENTS,
                    exclude_points=args.exclude_points, tension_model=args.tension_model, loss=args.loss,
                    loss_scale=args.loss_scale, bootstrap=args.bootstrap,
-                   identifiability=not args.no_identifiability, jacobian=args.jacobian)
+                   identifiability=not args.no_identifiability, jacobian=args.jacobian,
+                   chain_response=not args.no_chain_response)
     x_m = parse_x_mm(args.x_mm)
     if source_kind(args.archive) == "archive" and x_m is None and args.tension_N is None:
         fit = fit_archive(args.archive, block=args.block, estimator=args.estimator,
@@ -202,7 +206,7 @@ def _print_archive_fit(fit) -> None:
           f"in {fit.elapsed_s:.2f} s")
     print(f"{'parameter':<24} {'value ± std':>26} {'model-form std':>14} {'95 % interval':>28} {'unit':<6} "
           f"{'start':>10}")
-    for p in list(r.parameters) + ([r.drift] if r.drift is not None else []):
+    for p in list(r.parameters) + ([r.drift] if r.drift is not None else []) + list(r.chain):
         if not p.identifiable:
             print(f"{p.name:<24} {p.value:>26.6g} {'':>14} {'':>28} {p.unit:<6} {p.initial:>10.4g}  {p.note}")
             continue

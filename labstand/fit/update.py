@@ -35,7 +35,16 @@ A day in the lab adds:
   scales and damping coefficients, 1 N, 2 mm) has an effect below the noise: it is held at its
   prior value and reported as not identifiable, rather than with a tiny std at a bound.
 - **honest error bars**: :mod:`labstand.fit.uncertainty` (conditional std, model-form std,
-  bootstrap interval over points and bursts).
+  bootstrap interval over points; over their bursts too on request).
+- **the measurement chain's own response** (``chain_response``, on by default): what the FRFs
+  are per volt of passes two channels (drive monitor, vibrometer) whose responses never match
+  exactly: a smooth log-gain change common to every point, ``a (f / f_top)^2`` (the leading even
+  term of any two low-passes' mismatch), and a delay between the channels (a vibrometer decoder's,
+  an ADC's skew) are fitted with the parameters. Their flat part is the actuator's (only the product
+  bimorph x amplifier x vibrometer scale is seen), so ``actuator_scale`` becomes the chain's gain at
+  0 Hz; without the terms a chain error of 0.5 % at the band's top lands in it as a bias of 0.2 %
+  that no error bar covers (the simulated rig's velocity channel has exactly that: the first-order
+  hold's sinc^2 at 4x the DAQ rate).
 """
 
 from __future__ import annotations
@@ -93,6 +102,10 @@ DRIFT_NAME = "tension_drift_N_per_point"
 DRIFT_STEP_N = 0.01
 DRIFT_BOUND_N = 1.0
 JACOBIANS = ("analytic", "fd")
+#: The measurement chain's own response, common to every point (``chain_response``): a log-gain change
+#: growing as (f / f_top)^2 and a delay. Names, units and bounds (log-gain at f_top [Np]; phase at f_top [rad]).
+CHAIN_NAMES = ("chain_log_gain_at_top_Np", "chain_delay_s")
+CHAIN_BOUND = 0.5
 
 
 @dataclass(frozen=True)
@@ -198,7 +211,7 @@ class UpdateResult:
     design : the fitted design
     parameters : fitted free parameters (identifiable or held at their prior)
     covariance : (n_fitted, n_fitted) conditional covariance of the search vector (log for scales)
-        of the parameters that were fitted (identifiable ones, then the drift)
+        of the parameters that were fitted (identifiable ones, then the drift, then the chain's terms)
     modes : identified modes paired with the fitted model
     mac : (n_identified, n_model) MAC between identified and fitted-model shapes
     residual_rms_initial, residual_rms : RMS of the weighted FRF residual at the start of stage 3 and at the end
@@ -220,6 +233,7 @@ class UpdateResult:
     bootstrap_replicates : replicates behind ``interval_95`` (0: none)
     bootstrap_resampled_bursts : whether bursts were resampled (else points only)
     model_form_bandwidth : lines of correlation counted in ``std_model_form``
+    chain : the measurement chain's fitted response (log-gain at the top line, delay), or ()
     """
 
     design: StripDesign
@@ -248,9 +262,10 @@ class UpdateResult:
     bootstrap_replicates: int = 0
     bootstrap_resampled_bursts: bool = False
     model_form_bandwidth: int = 0
+    chain: tuple[FittedParameter, ...] = ()
 
     def parameter(self, name: str) -> FittedParameter:
-        for p in self.parameters:
+        for p in self.parameters + self.chain:
             if p.name == name:
                 return p
         if self.drift is not None and name == self.drift.name:
@@ -269,6 +284,7 @@ class UpdateResult:
         params = {p.name: p.as_dict() for p in self.parameters}
         if self.drift is not None:
             params[self.drift.name] = self.drift.as_dict()
+        params.update({p.name: p.as_dict() for p in self.chain})
         corr = None if self.correlation is None else {
             a: {b: _finite_or_none(float(self.correlation[i, j])) for j, b in enumerate(self.fitted_names)}
             for i, a in enumerate(self.fitted_names)}
@@ -416,7 +432,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
              exclude_points: Sequence[int] = (), point_numbers: Sequence[int] | None = None,
              loss: str = DEFAULT_LOSS, loss_scale: float = DEFAULT_LOSS_SCALE, identifiability: bool = True,
              jacobian: str = "analytic", bootstrap: int = unc.DEFAULT_REPLICATES,
-             burst_spectra: BurstSpectra | None = None, seed: int = 0) -> UpdateResult:
+             burst_spectra: BurstSpectra | None = None, seed: int = 0, chain_response: bool = True) -> UpdateResult:
     """Update the FE model's free parameters until its FRFs match the measured ones.
 
     Parameters
@@ -454,6 +470,9 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     bootstrap : replicates of the bootstrap interval (0: none)
     burst_spectra : per-burst spectra of the kept rows, to resample bursts in the bootstrap
     seed : seed of the bootstrap's random generator
+    chain_response : also fit the measurement chain's smooth response common to every point: a
+        log-gain change ``a (f / f_top)^2`` and a delay (see the module docstring); False: the chain is
+        taken as flat (its gain in ``actuator_scale`` alone)
 
     Returns
     -------
@@ -606,9 +625,20 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
 
     n_design = len(names)
     layout = _TensionLayout(offsets, order, fit_drift, tension_offset_std_N)
-    n_total = n_design + layout.n
-    full_lo = np.concatenate([lo_b, layout.lower])
-    full_hi = np.concatenate([hi_b, layout.upper])
+    n_layout_end = n_design + layout.n
+    n_chain = len(CHAIN_NAMES) if chain_response else 0
+    n_total = n_layout_end + n_chain
+    full_lo = np.concatenate([lo_b, layout.lower, np.full(n_chain, -CHAIN_BOUND)])
+    full_hi = np.concatenate([hi_b, layout.upper, np.full(n_chain, CHAIN_BOUND)])
+    # the chain's shapes over the lines: log-gain ~ (f / f_top)^2, phase ~ f / f_top (a delay)
+    chain_gain_shape, chain_phase_shape = (fl / fl.max()) ** 2, fl / fl.max()
+
+    def chain_log(th: np.ndarray) -> np.ndarray:
+        """(n_lines,) log of the chain's response at a full vector (0 without it)."""
+        if not n_chain:
+            return np.zeros(fl.size)
+        a, b = th[n_layout_end:n_layout_end + 2]
+        return a * chain_gain_shape + 1j * b * chain_phase_shape
     point_w = np.ones(x.size)
 
     memo: dict[bytes, tuple[np.ndarray, np.ndarray | None]] = {}
@@ -616,11 +646,11 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     def model_at(th: np.ndarray, want_jac: bool):
         """The model's FRFs at a full vector; the last few are remembered (the solver, the robust
         reweighting and the error bars ask for the same points again)."""
-        key = th.tobytes()
+        key = th[:n_layout_end].tobytes()  # the chain's terms do not change the model
         hit = memo.get(key)
         if hit is not None and (hit.jacobian is not None or not want_jac):
             return hit
-        out = model.evaluate(th[:n_design], layout.offsets(th[n_design:]), jacobian=want_jac,
+        out = model.evaluate(th[:n_design], layout.offsets(th[n_design:n_layout_end]), jacobian=want_jac,
                              tension_derivative=want_jac and layout.n > 0)
         if len(memo) >= 4:
             memo.pop(next(iter(memo)))
@@ -632,7 +662,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
         out = model_at(th, want_jac)
         want_jac = want_jac and out.jacobian is not None
         sw = np.sqrt(point_w)[:, None] * W
-        e = sw * _log_ratio(out.H, Hl)
+        e = sw * (_log_ratio(out.H, Hl) + chain_log(th))
         r = np.stack([e.real, e.imag], axis=-1)
         if not want_jac:
             return r, None
@@ -646,15 +676,20 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
             # the tension variables act through each point's own tension: one column per point, real mixing
             g = out.tension_derivative * scale
             mix = layout.offset_jacobian()[:, None, :]
-            J[:, :, 0, n_design:], J[:, :, 1, n_design:] = g.real[..., None] * mix, g.imag[..., None] * mix
+            J[:, :, 0, n_design:n_layout_end] = g.real[..., None] * mix
+            J[:, :, 1, n_design:n_layout_end] = g.imag[..., None] * mix
+        if n_chain:
+            J[:, :, :, n_layout_end:] = 0.0
+            J[:, :, 0, n_layout_end] = sw * chain_gain_shape
+            J[:, :, 1, n_layout_end + 1] = sw * chain_phase_shape
         return r, J
 
     def priors(th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Prior residuals (load-cell tension, per-point readings) and their Jacobian rows."""
         pr, pj = prior_rows(th[:n_design])
-        lr, lj = layout.prior_rows(th[n_design:])
-        rows = np.vstack([np.hstack([pj, np.zeros((pj.shape[0], layout.n))]),
-                          np.hstack([np.zeros((lj.shape[0], n_design)), lj])])
+        lr, lj = layout.prior_rows(th[n_design:n_layout_end])
+        rows = np.vstack([np.hstack([pj, np.zeros((pj.shape[0], layout.n + n_chain))]),
+                          np.hstack([np.zeros((lj.shape[0], n_design)), lj, np.zeros((lj.shape[0], n_chain))])])
         return np.concatenate([pr, lr]), rows
 
     def stacked(th_full: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -682,7 +717,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
         log.debug("FRF stage: %s after %d evaluations (%d steps)", sol.message, sol.nfev, sol.iterations)
         return unpack(sol.x)
 
-    th_full = np.concatenate([theta, layout.start()])
+    th_full = np.concatenate([theta, layout.start(), np.zeros(n_chain)])
     active = np.ones(n_total, bool)
     notes: dict[str, str] = {}
     frf_evaluations_before = model.n_evaluations
@@ -758,7 +793,8 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
         model_H = model_at(th_full, False).H
 
         at_lines = burst_spectra.at_lines(lines) if burst_spectra is not None else None
-        log_model = np.log(model_H) - (1j * np.pi if flipped else 0.0)  # -H1 when the FRFs were flipped
+        # -H1 when the FRFs were flipped; the chain's response on the model's side, as in the residual
+        log_model = np.log(model_H) + chain_log(th_full) - (1j * np.pi if flipped else 0.0)
         sw = np.sqrt(point_w)[:, None] * W
 
         def burst_residuals(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -777,7 +813,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
         std_c[:] = std_mf[:] = np.nan
     # correlation and Fisher information of the named parameters (per-point offsets marginalised)
     index = np.flatnonzero(active)
-    named = [j for j, k in enumerate(index) if k < n_design + int(fit_drift)]
+    named = [j for j, k in enumerate(index) if k < n_design + int(fit_drift) or k >= n_layout_end]
     sub = cov[np.ix_(named, named)]
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = sub / np.outer(std_c[named], std_c[named])
@@ -817,6 +853,22 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
                                 lower=-DRIFT_BOUND_N, upper=DRIFT_BOUND_N, interval_95=interval(j, None, DRIFT_STEP_N),
                                 std_model_form=float(std_mf[j] * DRIFT_STEP_N),
                                 note="tension change per point in measurement order")
+    chain = []
+    if n_chain:
+        f_top = float(fl.max())
+        # a delay tau in the response: H_measured = H exp(-i omega tau), so the phase at f_top is -2 pi f_top tau
+        steps = (1.0, -1.0 / (2 * np.pi * f_top))
+        notes_chain = (f"log-gain of the measurement chain at {f_top:.4g} Hz against the model (x (f/{f_top:.4g} Hz)^2 "
+                       "below); its flat part is in actuator_scale",
+                       "delay of the response channel against the drive reference (negative: it leads)")
+        for i, (name, step, why) in enumerate(zip(CHAIN_NAMES, steps, notes_chain)):
+            k = n_layout_end + i
+            lo_i, hi_i = sorted((-CHAIN_BOUND * step, CHAIN_BOUND * step))
+            j = where[k]
+            chain.append(FittedParameter(name=name, value=float(th_full[k] * step), std=float(std_c[j] * abs(step)),
+                                         unit="Np" if i == 0 else "s", initial=0.0, lower=lo_i, upper=hi_i,
+                                         interval_95=tuple(sorted(interval(j, None, step))),
+                                         std_model_form=float(std_mf[j] * abs(step)), note=why))
 
     final_design = vec.design(th_full[:n_design])
     lam, _ = model.modes(th_full[:n_design])
@@ -830,7 +882,7 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
                   for k, (i, j) in enumerate(zip(id_idx, mod_idx)))
     point_rms = np.sqrt(np.mean(r_cells ** 2, axis=(1, 2)) / point_w)
     _, z, c = _robust_weights(point_rms, loss, loss_scale)
-    point_offsets = layout.offsets(th_full[n_design:])
+    point_offsets = layout.offsets(th_full[n_design:n_layout_end])
     points = tuple(PointFit(number=int(nb), x_m=float(xi), rms=float(rm), weight=float(w),
                             downweighted=bool(loss != "linear" and zi > 1.0), tension_offset_N=float(off))
                    for nb, xi, rm, w, zi, off in zip(numbers, x, point_rms, point_w, z, point_offsets))
@@ -839,14 +891,15 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
                     [p.number for p in points if p.downweighted], c, loss_scale)
     elapsed = time.perf_counter() - t0
     log.info("fit done in %.2f s: %s", elapsed, {p.name: p.value for p in fitted})
-    fitted_names = tuple(names[k] if k < n_design else DRIFT_NAME for k in index[named])
+    fitted_names = tuple(names[k] if k < n_design else DRIFT_NAME if k < n_layout_end else
+                         CHAIN_NAMES[k - n_layout_end] for k in index[named])
     return UpdateResult(design=final_design, parameters=tuple(fitted), covariance=sub, modes=table, mac=mac,
                         residual_rms_initial=rms_initial, residual_rms=float(np.sqrt(np.mean(r_vec ** 2))),
                         point_rms=point_rms, n_residuals=int(m_res), n_lines=int(lines.size),
                         sigma=float(np.sqrt(s2)), polarity_flipped=flipped, identification=ident,
                         elapsed_s=elapsed, stage_nfev=nfev, correlation=corr, fitted_names=fitted_names,
                         fisher_condition_number=cond, points=points, excluded_points=excluded, loss=loss,
-                        loss_scale=float(loss_scale), drift=drift,
+                        loss_scale=float(loss_scale), drift=drift, chain=tuple(chain),
                         bootstrap_replicates=0 if replicates is None else int(bootstrap),
                         bootstrap_resampled_bursts=replicates is not None and burst_spectra is not None,
                         model_form_bandwidth=int(bandwidth))
