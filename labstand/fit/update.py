@@ -82,8 +82,11 @@ MAX_COHERENCE = 0.9999
 #: Assumed 1-sigma errors of identified modal data in stage 2 (relative).
 FREQUENCY_REL_SIGMA = 1e-4
 DAMPING_REL_SIGMA = 0.02
-#: An identified mode is paired with a model mode only if their shapes agree at least this well.
+#: An identified mode is paired with a model mode only if their shapes agree at least this well ...
 MIN_PAIR_MAC = 0.5
+#: ... and their frequencies within this ratio (the nominal model is a few % off a real strip; the next
+#: mode is 30 % or more away).
+MAX_PAIR_FREQUENCY_RATIO = 1.2
 #: Losses on the per-point residual (see the module docstring).
 LOSSES: tuple[str, ...] = ("linear", "huber", "soft_l1")
 DEFAULT_LOSS = "huber"
@@ -547,7 +550,17 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     if weak:
         log.warning("identified modes at %s Hz match no model mode (MAC < %.1f); left out",
                     [round(float(ident.frequencies_Hz[i]), 2) for i, _ in weak], MIN_PAIR_MAC)
-    pairs = sorted((p for p in pairs if mac0[p] >= MIN_PAIR_MAC), key=lambda p: ident.frequencies_Hz[p[0]])[:n_modes]
+    f_model0 = np.abs(lam0) / (2 * np.pi)
+    far = [p for p in pairs if p not in weak
+           and abs(math.log(ident.frequencies_Hz[p[0]] / f_model0[p[1]])) > math.log(MAX_PAIR_FREQUENCY_RATIO)]
+    if far:
+        # a grip slip splits a mode in two (half the points at each tension); the one-to-one pairing then gives
+        # the second half to the next model mode, and the modal stage would drag the patch to the grip
+        log.warning("identified modes at %s Hz lie more than %g %% from the model modes they resemble (%s Hz); "
+                    "left out", [round(float(ident.frequencies_Hz[i]), 2) for i, _ in far],
+                    100 * (MAX_PAIR_FREQUENCY_RATIO - 1), [round(float(f_model0[j]), 2) for _, j in far])
+    pairs = sorted((p for p in pairs if p not in weak and p not in far),
+                   key=lambda p: ident.frequencies_Hz[p[0]])[:n_modes]
     if not pairs:
         raise ConfigError("no identified mode resembles a model mode (all MAC < "
                           f"{MIN_PAIR_MAC}); check the point positions x_m and the FRFs", key="x_m")
