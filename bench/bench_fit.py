@@ -233,16 +233,16 @@ def main() -> None:
             print(f"labstand fit <dry-run archive> --json: {t_dry:.2f} s wall (target <= 2 s), of which start-up and "
                   f"imports {t_imp:.2f} s; elapsed_s {doc['elapsed_s']:.2f} s (fit {doc['fit_elapsed_s']:.2f} s); "
                   + ", ".join(f"{k} {v['value']:.6g}" for k, v in doc["parameters"].items()))
-            # what the defaults save: the command runs on one BLAS thread unless the environment says otherwise
-            # (here: two, this machine's cores), and the bootstrap reads no raw burst unless asked to
+            # the command runs on one BLAS thread unless the environment says otherwise (here: two, this
+            # machine's cores); what reading the bursts for the bootstrap costs
             threads = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARIABLES}
             threads.update({k: "2" for k in BLAS_THREAD_VARIABLES})
             t_thr, doc_thr = process_time([sys.executable, "-m", "labstand.cli", "fit", str(out), "--json"],
                                           args.repeat, env=threads)
-            t_bursts, doc_b = process_time([sys.executable, "-m", "labstand.cli", "fit", str(out), "--json",
-                                            "--resample-bursts"], args.repeat)
+            t_points, doc_p = process_time([sys.executable, "-m", "labstand.cli", "fit", str(out), "--json",
+                                            "--bootstrap-points-only"], args.repeat)
             print(f"  the same with 2 BLAS threads: {t_thr:.2f} s wall (elapsed_s {doc_thr['elapsed_s']:.2f} s); "
-                  f"with --resample-bursts: {t_bursts:.2f} s wall (elapsed_s {doc_b['elapsed_s']:.2f} s)")
+                  f"with --bootstrap-points-only: {t_points:.2f} s wall (elapsed_s {doc_p['elapsed_s']:.2f} s)")
 
     for cal in ([10.5], None):
         t_tab, res = best_of_with_result(lambda: fit_frequency_table(paper_table(), calibrate_on=cal), args.repeat)

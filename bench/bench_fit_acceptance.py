@@ -52,7 +52,7 @@ def error(name: str, value: float, truth: float) -> float:
     return (value - truth) * 1e3 if name == "patch_position_m" else 100.0 * (value / truth - 1.0)
 
 
-def run(fidelity: str, directory: Path, chain: bool = True, bursts: bool = False) -> tuple[list[dict], float]:
+def run(fidelity: str, directory: Path, chain: bool = True, bursts: bool = True) -> tuple[list[dict], float]:
     rows = []
     for k, case in enumerate(CASES):
         if fidelity == "high":
@@ -118,7 +118,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fidelity", choices=("default", "high", "both"), default="both")
     ap.add_argument("--no-chain", action="store_true", help="fit without the measurement chain's terms")
-    ap.add_argument("--resample-bursts", action="store_true", help="the bootstrap resamples bursts as well")
+    ap.add_argument("--points-only", action="store_true", help="the bootstrap resamples points, not bursts")
     args = ap.parse_args()
     fidelities = ("default", "high") if args.fidelity == "both" else (args.fidelity,)
     with tempfile.TemporaryDirectory() as tmp:
@@ -126,7 +126,7 @@ def main() -> None:
         for fidelity in fidelities:
             print(f"-- simulated rig fidelity: {fidelity}")
             print(HEADER)
-            results[fidelity], _ = run(fidelity, Path(tmp), chain=not args.no_chain, bursts=args.resample_bursts)
+            results[fidelity], _ = run(fidelity, Path(tmp), chain=not args.no_chain, bursts=not args.points_only)
         for fidelity, rows in results.items():
             summary(rows, fidelity)
 

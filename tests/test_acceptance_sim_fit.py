@@ -63,7 +63,7 @@ def test_fit_recovers_the_simulated_truth(day, fit):
         inside += lo <= value <= hi
         assert lo - (hi - lo) / 2 <= value <= hi + (hi - lo) / 2, (name, lo, value, hi)
     assert inside >= 3
-    assert not r.bootstrap_resampled_bursts  # points only by default: their residuals carry their noise
+    assert r.bootstrap_resampled_bursts
     # each point at its own tension: the slip and the creep, point by point, to a few mN
     own = np.array([day.point_truth_N(p.x_m, CASE.averages) for p in r.points])
     fitted = r.parameter("tension_N").value + np.array([p.tension_offset_N for p in r.points])
@@ -81,9 +81,10 @@ def test_fit_recovers_the_simulated_truth(day, fit):
 def test_resampling_bursts_too_counts_the_noise_twice(day, fit):
     # points alone: each point's residual carries its own noise, so the replicates see it once, plus the
     # model-form term; resampling the bursts as well adds that noise again (Davison and Hinkley 1997, sec. 3.8):
-    # wider intervals (+14 to +33 % here), which is why the default resamples points only
-    both = fit_archive(day.archive, n_elements=N_ELEMENTS, resample_bursts=True, bootstrap=400).result
-    points = fit_archive(day.archive, n_elements=N_ELEMENTS, bootstrap=400).result
+    # wider intervals (+14 to +33 % here). With ~20 points the narrower ones under-cover
+    # (bench_fit_acceptance.py), so the default resamples both
+    both = fit_archive(day.archive, n_elements=N_ELEMENTS, bootstrap=400).result
+    points = fit_archive(day.archive, n_elements=N_ELEMENTS, resample_bursts=False, bootstrap=400).result
     assert both.bootstrap_resampled_bursts and not points.bootstrap_resampled_bursts
     for name in ("patch_position_m", "kv_scale", "actuator_scale"):
         p, q = points.parameter(name), both.parameter(name)

@@ -70,10 +70,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--loss-scale", type=finite_float, default=3.0, metavar="C",
                    help="a point beyond C x the median point's RMS residual is down-weighted (default 3)")
     p.add_argument("--bootstrap", type=nonnegative_int, default=200, metavar="N",
-                   help="bootstrap replicates over points for the 95 %% intervals (0: none; 200 cost ~0.1 s)")
-    p.add_argument("--resample-bursts", action="store_true",
-                   help="archive: the bootstrap also resamples each point's raw bursts (reads every burst; "
-                        "counts the noise twice, so its intervals are conservative: see README, error bars)")
+                   help="bootstrap replicates over points and bursts for the 95 %% intervals (0: none; "
+                        "200 cost ~0.1 s, reading the bursts ~0.4 s on the dry run)")
+    p.add_argument("--bootstrap-points-only", action="store_true",
+                   help="archive: the bootstrap resamples points only and reads no raw burst (faster; with "
+                        "~20 points its intervals are too narrow: see README, error bars)")
     p.add_argument("--no-identifiability", action="store_true",
                    help="fit every free parameter even when the data cannot pin it down")
     p.add_argument("--no-chain-response", action="store_true",
@@ -180,7 +181,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     x_m = parse_x_mm(args.x_mm)
     if source_kind(args.archive) == "archive" and x_m is None and args.tension_N is None:
         fit = fit_archive(args.archive, block=args.block, estimator=args.estimator,
-                          resample_bursts=args.resample_bursts, **options)
+                          resample_bursts=not args.bootstrap_points_only, **options)
     else:
         sets = read_frf_source(args.archive, blocks=[args.block] if args.block and source_kind(args.archive) ==
                                "archive" else None, estimator=args.estimator, geometry=args.geometry).sets

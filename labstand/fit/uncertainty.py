@@ -16,12 +16,13 @@ Three figures per parameter, each answering a different question:
     the model puts slightly wrong leaves the same pattern at every point); this figure counts it.
 
 ``interval_95`` (bootstrap)
-    Percentiles of replicate fits: the points are resampled with replacement (each with its own
-    noise: a point's residual carries it, so this alone is the noise's share too) and, on request,
-    the raw bursts of each point as well (its H1 recomputed from the resampled bursts). The second
-    stage counts the noise once more, so its replicates' covariance is about the model-form one
-    plus the conditional one: conservative (Davison and Hinkley 1997, sec. 3.8, for two-stage data:
-    resampling the first stage alone is nearly right). Each replicate is one Gauss-Newton step from the fit with the fit's Jacobian (the
+    Percentiles of replicate fits: the points are resampled with replacement and, when the raw
+    bursts are known, the bursts of each point too (its H1 recomputed from the resampled bursts).
+    In theory the second stage counts the noise once more (a point's residual carries its noise
+    already; Davison and Hinkley 1997, sec. 3.8, for two-stage data), so its replicates' covariance
+    is about the model-form one plus the conditional one; in practice, with ~20 points, the first
+    stage alone under-covers (a cluster bootstrap with few clusters is too narrow) and the two
+    stages come out close to nominal (bench/bench_fit_acceptance.py). Each replicate is one Gauss-Newton step from the fit with the fit's Jacobian (the
     linearised or "one-step" bootstrap, Davison and Hinkley 1997, sec. 6.2), so 200 replicates cost
     about one fit iteration. Resampling breaks the dependence between points, so the part of the
     model-form covariance the resampling cannot see (Driscoll-Kraay minus the cluster-robust
