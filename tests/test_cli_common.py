@@ -4,6 +4,7 @@ one-line errors, a closed pipe, a light start-up, and the packages the wheel mus
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -139,3 +140,16 @@ def test_the_wheel_lists_every_package_folder():
         elif top in mapped:
             found.add(".".join((mapped[top], *rel.parts[1:])))
     assert found == listed
+
+
+def test_commands_run_with_one_blas_thread_unless_the_environment_says_otherwise():
+    # the model's matrices are small: a second BLAS thread only contends on a shared machine
+    code = ("import os, sys; from labstand.cli import main; main(['model', '--modes', '1', '--elements', '32', "
+            "'--json']); from threadpoolctl import threadpool_info; "
+            "print('threads', max(i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'))")
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert out.returncode == 0 and out.stdout.split()[-2:] == ["threads", "1"], out.stdout + out.stderr
+    env["OPENBLAS_NUM_THREADS"] = "2"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert out.returncode == 0 and out.stdout.split()[-2:] == ["threads", "2"], out.stdout + out.stderr
