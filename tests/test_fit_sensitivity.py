@@ -153,3 +153,21 @@ def test_bounded_levenberg_marquardt_matches_scipy():
     assert ours.x[2] == 0.3 and ours.cost == pytest.approx(ref.cost, rel=1e-12)
     fd = least_squares_bounded([1.0, 0.5, 0.1], lo, hi, fun=lambda p: r_and_j(p)[0], ftol=1e-14, xtol=1e-14)
     assert fd.x == pytest.approx(ref.x, rel=1e-5)
+
+
+def test_lead_wire_jacobian_matches_finite_differences():
+    design = replace(DESIGN, patch=replace(DESIGN.patch, lead_wire_stiffness_N_m=60.0))
+    vec = ParameterVector(design, ("lead_wire_stiffness_N_m", "patch_mass_scale"))
+    model = FrfModel(vec, X_M[::3], F_HZ[::4], n_elements=N_EL, input_scale=50.0)
+    theta = vec.to_vector(vec.initial)
+    J = model.evaluate(theta).jacobian
+    h = 1e-5
+    for p in range(theta.size):
+        up, down = theta.copy(), theta.copy()
+        up[p] += h
+        down[p] -= h
+        fd = (model.evaluate(up, jacobian=False).H - model.evaluate(down, jacobian=False).H) / (2 * h)
+        assert np.max(np.abs(fd - J[..., p])) <= 1e-4 * np.max(np.abs(J[..., p])), vec.free[p]
+    # and the fast model is the direct solve with the spring in it
+    ref = StripModel(design, N_EL).frf(X_M[::3], F_HZ[::4], amplifier_gain=50.0)
+    assert np.max(np.abs(model.evaluate(theta, jacobian=False).H / ref - 1)) < 1e-7

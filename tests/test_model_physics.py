@@ -211,3 +211,27 @@ def test_design_rejects_a_patch_off_the_strip():
     assert "0.2" in str(err.value) and "allowed" in str(err.value)
     with pytest.raises(ConfigError, match="tension_N"):
         StripDesign(tension_N=float("nan"))
+
+
+def _with_wires(design: StripDesign, k_N_m: float) -> StripDesign:
+    return replace(design, patch=replace(design.patch, lead_wire_stiffness_N_m=k_N_m))
+
+
+def test_lead_wire_spring_raises_each_omega_squared_by_k_phi_squared_to_first_order():
+    # Rayleigh: a point spring k at x_w adds k phi_n(x_w)^2 to omega_n^2 (phi_n mass-normalised), to O(k^2)
+    design = StripDesign().in_vacuum()
+    bare = StripModel(design, 64)
+    omega0, phi = bare.undamped_modes(3)
+    at_wires = (bare.basis([design.patch.lead_wire_x_m]) @ phi)[0]
+    for k in (0.1, 1.0):
+        omega, _ = StripModel(_with_wires(design, k), 64).undamped_modes(3)
+        np.testing.assert_allclose((omega ** 2 - omega0 ** 2) / (k * at_wires ** 2), 1.0, rtol=3e-3 * k)
+    # a very stiff spring pins the patch's centre: mode 1 approaches the model with a node there
+    pinned, shapes = StripModel(_with_wires(design, 1e7), 64).undamped_modes(1)
+    assert abs((bare.basis([design.patch.lead_wire_x_m]) @ shapes)[0, 0]) < 1e-3 * np.abs(shapes).max()
+
+
+def test_design_rejects_a_negative_or_nan_lead_wire_stiffness():
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="patch.lead_wire_stiffness_N_m"):
+            _with_wires(StripDesign(), bad)

@@ -14,8 +14,10 @@ FREQUENCY_TABLE_PAPER = "paper"
 
 FREE_HELP = (
     "comma-separated parameters to fit: tension, patch_position, patch_mass, patch_stiffness, kv_strip, "
-    "kv_patch, kv_damping (both Kelvin-Voigt coefficients by one factor), air_damping, actuator (default "
-    "tension,patch_position,kv_damping,actuator; table fits also tension_scale, tension_offset). What FRFs "
+    "kv_patch, kv_damping (both Kelvin-Voigt coefficients by one factor), air_damping, actuator, lead_wire "
+    "(the bimorph's lead wires as a spring at the patch's centre, N/m) (default "
+    "tension,patch_position,kv_damping,actuator; table fits: patch_position,patch_mass,lead_wire, and also "
+    "tension_scale, tension_offset). What FRFs "
     "can tell apart: the actuator only as the product of the bimorph's moment per volt x the amplifier gain "
     "x the vibrometer's scale factor (an error in either calibration lands in 'actuator'); the tension "
     "together with the patch mass (their effects are nearly collinear, so free both only with a load-cell "

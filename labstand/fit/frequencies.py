@@ -8,16 +8,18 @@ resolution, and they cost a fraction of the complex eigen-solve. ``calibrate_on`
 rows used for fitting to some tensions, and the other rows are predicted - the paper calibrated
 its model on 10.5 N and compared the other tensions.
 
-Choice of free parameters (:data:`DEFAULT_FREE`): the patch position, mass and bending stiffness.
-The strip itself (Kapton HN, Table 1) is well characterised and its tension is measured; the
-paper does not give the patch position at all, and its bimorph data (E_pzt, density, bond) are
-the least trustworthy inputs. Three parameters match the three 10.5 N frequencies exactly, so a
-10.5 N calibration leaves no residual to estimate their scatter (std is NaN then). Measured
-results (64 elements): calibrated on 10.5 N, the other tensions are predicted within 4.4 %
-(paper's model: 6.5 %); calibrated on all four tensions, worst error 3.4 %. The fitted patch
-bending stiffness comes out at ~0.1 x Table 1 - poorly determined (log-std ~2), but it says the
-bonded bimorph bends far more easily than a solid 533 um PZT body would. A tension offset
-(``tension_offset_N``) with all four tensions brings the worst error to 2.4 % (0.47 N offset).
+Choice of free parameters (:data:`DEFAULT_FREE`): the patch position and mass, and the stiffness of
+the bimorph's lead wires (a spring at the patch's centre). The strip itself (Kapton HN, Table 1) is well
+characterised and its tension is measured; the paper does not give the patch position at all, its
+bimorph data are the least trustworthy inputs, and it says two lead wires leave the bimorph. Table 2's
+mode 1 needs a stiffness that does not scale with the tension (its f1^2 = 409 (T + 2.5 N) Hz^2): a
+model whose mode-1 stiffness is proportional to T meets it within 3.0 % at best at all four tensions,
+and the patch's bending stiffness does not supply it (Table 2 hardly constrains it: freed beside the
+wires it comes out at 6x Table 1 with a log-std of 1.6, so it stays at Table 1's value). Measured results (64 elements, in air): all four tensions
+fitted, worst error 1.73 % (without the wires, with the bending stiffness free instead: 3.17 %);
+calibrated on 10.5 N, the other tensions predicted within 2.35 % (without the wires 4.36 %; the
+paper's model 6.5 %). Three parameters match the three 10.5 N frequencies exactly, so a 10.5 N
+calibration leaves no residual to estimate their scatter (std is NaN then).
 
 Besides the design parameters of :mod:`labstand.fit.parameters`, two table-only parameters map
 the nominal (load-cell) tension of a row to the tension in the model:
@@ -46,7 +48,7 @@ log = logging.getLogger(__name__)
 #: The free parameters used when none are given: where the patch sits, and how heavy and stiff it
 #: is. Table 1 gives neither the position nor trustworthy bimorph properties, while the strip's
 #: own properties (Kapton) are well known and the tension is measured.
-DEFAULT_FREE: tuple[str, ...] = ("patch_position_m", "patch_mass_scale", "patch_stiffness_scale")
+DEFAULT_FREE: tuple[str, ...] = ("patch_position_m", "patch_mass_scale", "lead_wire_stiffness_N_m")
 
 #: Table-only parameters: (unit, log?, scale, bounds, start)
 TABLE_PARAMETERS: dict[str, tuple[str, bool, float, tuple[float, float], float]] = {
@@ -180,6 +182,28 @@ def _split_free(free: Iterable[str]) -> tuple[list[str], list[str]]:
     return design_names, table_names
 
 
+#: A second start for the lead wires' spring [N/m], the ~1 cm of free 30 AWG wire of PatchDesign's
+#: docstring, rounded down. From no spring at all (its lower bound) the fit stays at a local minimum:
+#: a spring first raises mode 1 at every tension, before the patch has moved to make room for it.
+LEAD_WIRE_START_N_M = 50.0
+
+
+def _starts(theta0: np.ndarray, design_names: Sequence[str], vec: ParameterVector) -> list[np.ndarray]:
+    """Where the search starts: the design; and, when the lead wires are free from no spring, there
+    with the spring at LEAD_WIRE_START_N_M too (the better of the two fits is kept)."""
+    starts = [theta0]
+    name = "lead_wire_stiffness_N_m"
+    if name in design_names:
+        k = design_names.index(name)
+        if vec.to_values(theta0[:len(design_names)])[k] == 0.0:
+            values = list(vec.to_values(theta0[:len(design_names)]))
+            values[k] = LEAD_WIRE_START_N_M
+            other = theta0.copy()
+            other[:len(design_names)] = vec.to_vector(values)
+            starts.append(other)
+    return starts
+
+
 def fit_frequency_table(entries: Sequence[FrequencyEntry], *, free: Sequence[str] | str = DEFAULT_FREE,
                         calibrate_on: Sequence[float] | None = None, design: StripDesign | None = None,
                         n_elements: int = 64, bounds: Mapping[str, tuple[float, float]] | None = None,
@@ -262,7 +286,11 @@ def fit_frequency_table(entries: Sequence[FrequencyEntry], *, free: Sequence[str
     if n_free:
         from scipy.optimize import least_squares  # imported here: an FRF fit never needs scipy.optimize
 
-        sol = least_squares(residual, theta0, bounds=(lo, hi), diff_step=1e-6, x_scale=1.0)
+        sol = None
+        for start in _starts(theta0, design_names, vec):
+            trial = least_squares(residual, start, bounds=(lo, hi), diff_step=1e-6, x_scale=1.0)
+            if sol is None or trial.cost < sol.cost:
+                sol = trial
         theta = sol.x
         dof = max(int(is_cal.sum()) - n_free, 0)
         J = sol.jac

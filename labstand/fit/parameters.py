@@ -88,6 +88,8 @@ class Parameter:
 
 
 TENSION_STEP_N = 0.1
+#: The lead wires' search step, N/m (Table 2's fit finds ~80 N/m).
+LEAD_WIRE_STEP_N_M = 10.0
 
 
 def tension_derivative(design: StripDesign, parts: StripParts, step_N: float = 1.0, order: int = 1) -> ModelDerivative:
@@ -119,6 +121,10 @@ PARAMETERS: dict[str, Parameter] = {p.name: p for p in (
               _patch_get("stiffness_scale"), _patch_set("stiffness_scale"),
               "factor on the patch bending stiffness (and on its Kelvin-Voigt term, which scales with it)",
               derivative=lambda d, p: ModelDerivative(stiffness=p.bending_patch, damping=p.kv_patch)),
+    Parameter("lead_wire_stiffness_N_m", "N/m", False, LEAD_WIRE_STEP_N_M, (0.0, 1000.0), True,
+              _patch_get("lead_wire_stiffness_N_m"), _patch_set("lead_wire_stiffness_N_m"),
+              "transverse stiffness of the bimorph's lead wires, a spring at the patch's centre", span=50.0,
+              derivative=lambda d, p: ModelDerivative(stiffness=LEAD_WIRE_STEP_N_M * p.lead_wire_unit)),
     Parameter("kv_strip_Pa_s", "Pa s", True, 1.0, (1.0, 1e6), True,
               lambda d: d.kv_damping_Pa_s, lambda d, v: replace(d, kv_damping_Pa_s=float(v)),
               "Kelvin-Voigt coefficient of the bare strip",
@@ -146,6 +152,7 @@ ALIASES: dict[str, str] = {
     "patch_mass": "patch_mass_scale", "patch_stiffness": "patch_stiffness_scale",
     "kv_strip": "kv_strip_Pa_s", "kv_patch": "kv_patch_Pa_s", "kv_damping": "kv_scale", "kv": "kv_scale",
     "air_damping": "air_damping_Ns_m2", "actuator": "actuator_scale",
+    "lead_wire_stiffness": "lead_wire_stiffness_N_m", "lead_wire": "lead_wire_stiffness_N_m",
 }
 
 _EXCLUSIVE = (("kv_scale", "kv_strip_Pa_s"), ("kv_scale", "kv_patch_Pa_s"))

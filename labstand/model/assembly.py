@@ -216,8 +216,9 @@ class StripParts:
     ``air`` M1 [m]; ``mass_strip``, ``mass_patch`` the bare strip's and the patch's share of M2 [kg];
     ``bending_strip``, ``bending_patch`` of the bending stiffness [N/m]; ``tension_unit`` the
     tension stiffness per newton, int phi_i' phi_j' [1/m]; ``kv_strip``, ``kv_patch`` of K1 [N s/m];
-    ``actuator`` b [N/V]; ``tension_N`` and ``air_damping_Ns_m2`` the factors of ``tension_unit`` and
-    ``air``. ``air_operator`` is the surrounding air's added mass and damping (factored, see
+    ``actuator`` b [N/V]; ``lead_wire_unit`` phi_i(x_w) phi_j(x_w) at the lead wires' point x_w [-]
+    (zero without a patch); ``tension_N``, ``air_damping_Ns_m2`` and ``lead_wire_stiffness_N_m`` the
+    factors of ``tension_unit``, ``air`` and ``lead_wire_unit``. ``air_operator`` is the surrounding air's added mass and damping (factored, see
     :class:`AirOperator`; None in a vacuum): ``mass`` and ``damping`` leave it out, and it depends on
     the design through the tension only (the bare strip's wave frequencies set its Reynolds numbers).
     """
@@ -235,6 +236,8 @@ class StripParts:
     tension_N: float
     air_damping_Ns_m2: float
     air_operator: AirOperator | None = None
+    lead_wire_unit: np.ndarray | None = None
+    lead_wire_stiffness_N_m: float = 0.0
 
     @property
     def n_dof(self) -> int:
@@ -250,7 +253,10 @@ class StripParts:
 
     @property
     def stiffness(self) -> np.ndarray:
-        return self.bending_strip + self.bending_patch + self.tension_N * self.tension_unit
+        K = self.bending_strip + self.bending_patch + self.tension_N * self.tension_unit
+        if self.lead_wire_stiffness_N_m and self.lead_wire_unit is not None:
+            K = K + self.lead_wire_stiffness_N_m * self.lead_wire_unit
+        return K
 
     @property
     def kelvin_voigt(self) -> np.ndarray:
@@ -301,6 +307,11 @@ def assemble_parts(design: StripDesign, n_elements: int) -> StripParts:
         p = design.patch
         slope = basis_values(mesh, np.array([p.leading_edge_m, p.trailing_edge_m]), derivative=1)
         actuator = p.moment_per_volt_Nm_per_V * (slope[1] - slope[0])
+    band_shape = (2 * HALF_BANDWIDTH + 1, n)
+    lead_wire_unit, lead_wire_N_m = np.zeros(band_shape), 0.0
+    if design.patch is not None:
+        lead_wire_unit = point_spring_band(mesh, design.patch.lead_wire_x_m, band_shape)
+        lead_wire_N_m = float(design.patch.lead_wire_stiffness_N_m)
     ones = np.ones(a.size)
     air, mass_strip, mass_patch = parts(N0, ones, bare["rhoA"], total["rhoA"] - bare["rhoA"])
     (tension_unit,) = parts(N1, ones)
@@ -310,7 +321,20 @@ def assemble_parts(design: StripDesign, n_elements: int) -> StripParts:
         mesh=mesh, air=air, mass_strip=mass_strip, mass_patch=mass_patch, bending_strip=bending_strip,
         bending_patch=bending_patch, tension_unit=tension_unit, kv_strip=kv_strip, kv_patch=kv_patch,
         actuator=actuator, tension_N=float(design.tension_N), air_damping_Ns_m2=float(design.air_damping_Ns_m2),
-        air_operator=air_operator(design, mesh))
+        air_operator=air_operator(design, mesh), lead_wire_unit=lead_wire_unit,
+        lead_wire_stiffness_N_m=lead_wire_N_m)
+
+
+def point_spring_band(mesh: Mesh, x_m: float, shape: tuple[int, int]) -> np.ndarray:
+    """phi_i(x) phi_j(x) in band storage of ``shape``: a unit transverse spring at ``x_m`` [-]."""
+    row = basis_values(mesh, np.array([float(x_m)]))[0]
+    nz = np.flatnonzero(row)
+    u = (shape[0] - 1) // 2
+    band = np.zeros(shape)
+    for i in nz:
+        for j in nz:
+            band[u + i - j, j] += row[i] * row[j]
+    return band
 
 
 def assemble(design: StripDesign, n_elements: int) -> StripMatrices:

@@ -52,6 +52,14 @@ class PatchDesign:
     mass_scale, stiffness_scale, actuator_scale
         Dimensionless factors on the patch's mass per length, bending stiffness and moment per volt,
         exposed so model updating can identify them. 1.0 means Table 1 as given.
+    lead_wire_stiffness_N_m
+        Transverse stiffness [N/m] of the bimorph's lead wires, a spring from the patch's centre to the
+        frame. The paper's bimorph has two (one on copper tape on one face, one soldered to the other,
+        "Experimental setup"); it gives no value. Default 0 (a free patch). A spring that does not
+        depend on the tension is what Table 2's mode 1 asks for (its f1^2 = 409 (T + 2.5 N) Hz^2): the
+        frequency-table fit finds ~80 N/m, what ~1 cm of free 30 AWG copper wire gives as a cantilever
+        (3 E I / l^3 = 3 x 117 GPa x 1.9e-16 m^4 / (9.4 mm)^3). Where along the patch the wires leave it
+        is not known either; the centre is assumed (see the README's Table 2 section).
     """
 
     length_m: float = 0.038
@@ -66,6 +74,12 @@ class PatchDesign:
     mass_scale: float = 1.0
     stiffness_scale: float = 1.0
     actuator_scale: float = 1.0
+    lead_wire_stiffness_N_m: float = 0.0
+
+    @property
+    def lead_wire_x_m(self) -> float:
+        """Where the lead wires' spring acts: the patch's centre [m]."""
+        return self.leading_edge_m + 0.5 * self.length_m
 
     @property
     def trailing_edge_m(self) -> float:
@@ -176,9 +190,10 @@ class StripDesign:
                 if not (math.isfinite(value) and value > 0):
                     raise ConfigError("must be a positive finite number", key=f"patch.{name}",
                                       value=value, allowed="> 0")
-            if not (math.isfinite(p.kv_damping_Pa_s) and p.kv_damping_Pa_s >= 0):
-                raise ConfigError("must be non-negative", key="patch.kv_damping_Pa_s",
-                                  value=p.kv_damping_Pa_s, allowed=">= 0")
+            for name in ("kv_damping_Pa_s", "lead_wire_stiffness_N_m"):
+                value = getattr(p, name)
+                if not (math.isfinite(value) and value >= 0):
+                    raise ConfigError("must be non-negative", key=f"patch.{name}", value=value, allowed=">= 0")
 
     @property
     def second_moment_m4(self) -> float:
