@@ -15,10 +15,10 @@ bimorph data are the least trustworthy inputs, and it says two lead wires leave 
 mode 1 needs a stiffness that does not scale with the tension (its f1^2 = 409 (T + 2.5 N) Hz^2): a
 model whose mode-1 stiffness is proportional to T meets it within 3.0 % at best at all four tensions,
 and the patch's bending stiffness does not supply it (Table 2 hardly constrains it: freed beside the
-wires it comes out at 6x Table 1 with a log-std of 1.6, so it stays at Table 1's value). Measured results (64 elements, in air): all four tensions
-fitted, worst error 1.73 % (without the wires, with the bending stiffness free instead: 3.17 %);
-calibrated on 10.5 N, the other tensions predicted within 2.35 % (without the wires 4.36 %; the
-paper's model 6.5 %). Three parameters match the three 10.5 N frequencies exactly, so a 10.5 N
+wires it comes out at 6x Table 1 with a log-std of 1.6, so it stays at Table 1's value). Measured
+results (64 elements, in air): all four tensions fitted, worst error 1.73 % (without the wires, with
+the bending stiffness free instead: 3.17 %); calibrated on 10.5 N, the other tensions predicted
+within 2.35 % (without the wires 4.36 %; the paper's model 6.5 %). Three parameters match the three 10.5 N frequencies exactly, so a 10.5 N
 calibration leaves no residual to estimate their scatter (std is NaN then).
 
 Besides the design parameters of :mod:`labstand.fit.parameters`, two table-only parameters map
@@ -45,9 +45,9 @@ from labstand.model.strip import StripModel
 
 log = logging.getLogger(__name__)
 
-#: The free parameters used when none are given: where the patch sits, and how heavy and stiff it
-#: is. Table 1 gives neither the position nor trustworthy bimorph properties, while the strip's
-#: own properties (Kapton) are well known and the tension is measured.
+#: The free parameters used when none are given: where the patch sits, how heavy it is, and the spring
+#: of its lead wires. Table 1 gives neither the position nor trustworthy bimorph properties nor the
+#: wires, while the strip's own properties (Kapton) are well known and the tension is measured.
 DEFAULT_FREE: tuple[str, ...] = ("patch_position_m", "patch_mass_scale", "lead_wire_stiffness_N_m")
 
 #: Table-only parameters: (unit, log?, scale, bounds, start)

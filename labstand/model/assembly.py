@@ -218,9 +218,9 @@ class StripParts:
     tension stiffness per newton, int phi_i' phi_j' [1/m]; ``kv_strip``, ``kv_patch`` of K1 [N s/m];
     ``actuator`` b [N/V]; ``lead_wire_unit`` phi_i(x_w) phi_j(x_w) at the lead wires' point x_w [-]
     (zero without a patch); ``tension_N``, ``air_damping_Ns_m2`` and ``lead_wire_stiffness_N_m`` the
-    factors of ``tension_unit``, ``air`` and ``lead_wire_unit``. ``air_operator`` is the surrounding air's added mass and damping (factored, see
-    :class:`AirOperator`; None in a vacuum): ``mass`` and ``damping`` leave it out, and it depends on
-    the design through the tension only (the bare strip's wave frequencies set its Reynolds numbers).
+    factors of ``tension_unit``, ``air`` and ``lead_wire_unit``. ``air_operator`` is the surrounding
+    air's added mass and damping (factored, see :class:`AirOperator`; None in a vacuum): ``mass`` and
+    ``damping`` leave it out, and it depends on the design through the tension only (the bare strip's wave frequencies set its Reynolds numbers).
     """
 
     mesh: Mesh

@@ -57,8 +57,9 @@ class PatchDesign:
         frame. The paper's bimorph has two (one on copper tape on one face, one soldered to the other,
         "Experimental setup"); it gives no value. Default 0 (a free patch). A spring that does not
         depend on the tension is what Table 2's mode 1 asks for (its f1^2 = 409 (T + 2.5 N) Hz^2): the
-        frequency-table fit finds ~80 N/m, what ~1 cm of free 30 AWG copper wire gives as a cantilever
-        (3 E I / l^3 = 3 x 117 GPa x 1.9e-16 m^4 / (9.4 mm)^3). Where along the patch the wires leave it
+        frequency-table fit finds 48-58 N/m (80 N/m with the patch's bending stiffness free too), what
+        ~1 cm of free 30 AWG copper wire gives as a cantilever (3 E I / l^3 = 3 x 117 GPa x 1.9e-16 m^4 /
+        l^3: 80 N/m at l = 9.4 mm, 50 N/m at 11 mm). Where along the patch the wires leave it
         is not known either; the centre is assumed (see the README's Table 2 section).
     """
 
