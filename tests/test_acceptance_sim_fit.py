@@ -23,7 +23,7 @@ from fit_cases import NOMINAL_PATCH_KV_PA_S, SimCase, run_case
 from labstand.archive import SessionArchive
 from labstand.fit import fit_archive
 from labstand.model import StripModel
-from labstand.report.modal import drive_scale
+from labstand.modal_view import drive_scale
 
 CASE = SimCase("acceptance", seed=94, nominal_N=9.6, loadcell_offset_N=0.2, edge_m=0.018, kv_factor=2.0,
                actuator=1.05, creep_N=0.11, creep_time_constant_s=300.0, jump_N=-0.25, jump_at_move=6,

@@ -8,7 +8,7 @@ import pytest
 from labstand.fit.archive_fit import input_scale_for
 from labstand.model import StripDesign, StripModel
 from labstand.report import mac, quadrature_shapes
-from labstand.report.modal import align_shapes, design_for, drive_scale, pick_resonances
+from labstand.modal_view import align_shapes, design_for, drive_scale, pick_resonances
 
 
 @pytest.fixture(scope="module")

@@ -46,12 +46,11 @@ from labstand.errors import ConfigError, DataFormatError
 from labstand.fit.update import (DEFAULT_BAND_HZ, DEFAULT_FREE, BurstSpectra, TensionPrior, UpdateResult,
                                  fit_frfs)
 from labstand.io.frfset import FrfSet
+from labstand.modal_view import input_scale_for  # noqa: F401  (the fit's drive scale; also exported here)
 from labstand.model.design import StripDesign
 
 log = logging.getLogger(__name__)
 
-DEFAULT_MONITOR_RATIO = 0.01
-DEFAULT_AMPLIFIER_GAIN = 50.0
 #: Floor on the load-cell prior's sigma [N]: the readings' scatter understates calibration error.
 MIN_PRIOR_STD_N = 0.05
 TENSION_MODELS: tuple[str, ...] = ("loadcell", "readings", "drift", "block")
@@ -121,31 +120,6 @@ class ArchiveFit:
                     "fit_elapsed_s": self.result.elapsed_s,
                     "elapsed_s": self.elapsed_s if math.isfinite(self.elapsed_s) else self.result.elapsed_s})
         return out
-
-
-def _amplifier_config(rig: Mapping[str, Any]) -> Mapping[str, Any]:
-    amp = rig.get("amplifier") if isinstance(rig, Mapping) else None
-    return amp if isinstance(amp, Mapping) else {}
-
-
-def input_scale_for(reference: str, rig_config: Mapping[str, Any]) -> float:
-    """PZT volts per volt of the FRF's reference (labstand.archive.FRF_REFERENCES), from the archived
-    rig configuration: 1/monitor_ratio for monitor volts, the gain for amplifier-input volts."""
-    amp = _amplifier_config(rig_config)
-    if reference == "drive_monitor_V":
-        ratio = float(amp.get("monitor_ratio", DEFAULT_MONITOR_RATIO))
-        if "monitor_ratio" not in amp:
-            log.warning("rig configuration has no amplifier.monitor_ratio; assuming %g", ratio)
-        if not ratio > 0:
-            raise ConfigError("monitor ratio must be positive", key="rig_config.amplifier.monitor_ratio",
-                              value=ratio, allowed="> 0 V/V")
-        return 1.0 / ratio
-    if reference in ("drive_command_V", "amplifier_input_V"):
-        gain = float(amp.get("gain", DEFAULT_AMPLIFIER_GAIN))
-        if "gain" not in amp:
-            log.warning("rig configuration has no amplifier.gain; assuming %g", gain)
-        return gain
-    raise DataFormatError(f"unknown FRF reference {reference!r}; expected one of {', '.join(FRF_REFERENCES)}")
 
 
 def _window(details: Mapping[str, Any]) -> str:

@@ -6,38 +6,11 @@ from itertools import permutations
 
 import numpy as np
 
+from labstand.modal_view import mac_matrix  # noqa: F401  (one MAC for the fit and the views; labstand.fit exports it)
+
 #: Up to this many columns on the shorter side the assignment is found by enumeration (exact, and
 #: scipy.optimize, which takes longer to import than a fit runs, stays unloaded).
 _ENUMERATE_UP_TO = 6
-
-
-def mac_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """MAC between every column of ``a`` and every column of ``b``.
-
-    MAC_ij = |a_i^H b_j|^2 / ((a_i^H a_i)(b_j^H b_j)), in [0, 1]; insensitive to scale and sign.
-
-    Parameters
-    ----------
-    a : (n_points, n_a) real or complex shapes at the same points as ``b``
-    b : (n_points, n_b)
-
-    Returns
-    -------
-    (n_a, n_b) real
-    """
-    A = np.atleast_2d(np.asarray(a))
-    B = np.atleast_2d(np.asarray(b))
-    if A.ndim == 2 and A.shape[0] == 1 and B.shape[0] != 1:
-        A = A.T
-    if B.ndim == 2 and B.shape[0] == 1 and A.shape[0] != 1:
-        B = B.T
-    if A.shape[0] != B.shape[0]:
-        raise ValueError(f"shapes must be given at the same points: {A.shape[0]} vs {B.shape[0]} rows")
-    cross = np.abs(A.conj().T @ B) ** 2
-    na = np.sum(np.abs(A) ** 2, axis=0)
-    nb = np.sum(np.abs(B) ** 2, axis=0)
-    den = np.outer(na, nb)
-    return np.divide(cross, den, out=np.zeros_like(cross, dtype=float), where=den > 0)
 
 
 def pair_modes(mac: np.ndarray, freq_a_Hz: np.ndarray | None = None, freq_b_Hz: np.ndarray | None = None,

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from labstand.model import StripModel
-from labstand.report import modal
-from labstand.report.tension import mean_tension_N
+from labstand import modal_view
+from labstand.archive.tension import mean_tension_N
 
 log = logging.getLogger(__name__)
 
@@ -242,7 +242,8 @@ class LiveState:
         key = (f"fit:{fitted.block}" if fitted else "nominal", tension)
         model = self._models.get(key)
         if model is None:
-            design = fitted.design.with_tension(tension) if fitted else modal.design_for(tension, self.session_config)
+            design = fitted.design.with_tension(tension) if fitted else \
+                modal_view.design_for(tension, self.session_config)
             model = self._models[key] = StripModel(design, MODEL_ELEMENTS)
         label = (f"FE model updated on {fitted.block} (labstand.fit), at T = {tension:.2f} N" if fitted
                  else f"nominal FE model at T = {tension:.2f} N")
@@ -256,7 +257,7 @@ class LiveState:
         if fitted is not None:
             H = model.frf(np.array([x_m]), f_Hz, drive="pzt", method="modal")[0]
             return label, fitted.sign * fitted.input_scale * H
-        scale = modal.drive_scale(reference or "amplifier_input_V", self.rig_config)
+        scale = modal_view.drive_scale(reference or "amplifier_input_V", self.rig_config)
         H = model.frf(np.array([x_m]), f_Hz, drive=scale.drive, amplifier_gain=scale.amplifier_gain, method="modal")[0]
         return label, scale.factor * H
 
@@ -273,7 +274,7 @@ class LiveState:
         x_m = np.array([p.x_m for p in usable])
         model, _ = self._model(block)
         fe_f = model.modes(N_MODES).frequencies_Hz
-        peaks = modal.pick_resonances(f_Hz, H, N_MODES, f_max_Hz=self.plot_top_Hz(f_Hz))
+        peaks = modal_view.pick_resonances(f_Hz, H, N_MODES, f_max_Hz=self.plot_top_Hz(f_Hz))
         if peaks.size == 0:
             return None
         # pair each peak with the FE mode nearest in frequency: with few points a mode can be missing
@@ -283,10 +284,10 @@ class LiveState:
             if k not in pairs or abs(fe_f[k] - f) < abs(fe_f[k] - pairs[k]):
                 pairs[k] = float(f)
         modes = sorted(pairs)
-        picked = modal.quadrature_shapes(f_Hz, H, x_m, np.array([pairs[k] for k in modes]))
+        picked = modal_view.quadrature_shapes(f_Hz, H, x_m, np.array([pairs[k] for k in modes]))
         fe_at_points = model.mode_shapes(x_m, N_MODES)[:, modes]
-        aligned = modal.align_shapes(picked.shapes, fe_at_points)
-        mac = np.diag(modal.mac(aligned, fe_at_points))
+        aligned = modal_view.align_shapes(picked.shapes, fe_at_points)
+        mac = np.diag(modal_view.mac_matrix(aligned, fe_at_points))
         length_m = float(model.design.length_m)
         x_dense = np.linspace(0.0, length_m, 300)
         fe_dense = model.mode_shapes(x_dense, N_MODES)[:, modes]
@@ -313,7 +314,8 @@ class LiveState:
     @property
     def strip_length_m(self) -> float:
         """Length between the grips of the strip the session describes [m]."""
-        return float(modal.design_for(self.tensions_N[0] if self.tensions_N else 10.0, self.session_config).length_m)
+        tension_N = self.tensions_N[0] if self.tensions_N else 10.0
+        return float(modal_view.design_for(tension_N, self.session_config).length_m)
 
     def status_counts(self, block: str) -> dict[str, int]:
         counts: dict[str, int] = {}

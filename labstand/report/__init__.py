@@ -11,8 +11,9 @@ Figures are SVG text (:mod:`labstand.report.plots`): the browser draws them, so 
 display, no matplotlib, and costs milliseconds per figure.
 """
 
+from labstand.modal_view import mac_matrix as mac
+from labstand.modal_view import quadrature_shapes
 from labstand.report.external import build_frf_report, build_source_report
-from labstand.report.modal import mac, quadrature_shapes
 from labstand.report.session_report import REPORT_FILE, build_report
 
 __all__ = ["REPORT_FILE", "build_frf_report", "build_report", "build_source_report", "mac", "quadrature_shapes"]

@@ -18,10 +18,11 @@ import numpy as np
 from labstand.archive import SessionArchive
 from labstand.errors import LabstandError
 from labstand.model import StripModel
-from labstand.report import modal, plots
+from labstand import modal_view
+from labstand.report import plots
 from labstand.report.page import Page, Table
 from labstand.report.render import Renderer
-from labstand.report.tension import mean_tension_N
+from labstand.archive.tension import mean_tension_N
 
 log = logging.getLogger(__name__)
 
@@ -60,7 +61,7 @@ def add_control_section(page: Page, archive: SessionArchive, renderer: Renderer,
         page.note(f"No LQR figures: {why_lqr or why_sim}.")
         return
     tension_N = _session_tension_N(archive)
-    model = StripModel(modal.design_for(tension_N, archive.metadata.session_config),
+    model = StripModel(modal_view.design_for(tension_N, archive.metadata.session_config),
                        min(n_elements, CONTROL_ELEMENTS))
     try:
         design = lqr.design_lqr(model)

@@ -32,12 +32,13 @@ from labstand.archive.session import stack_frfs
 from labstand.errors import DataFormatError
 from labstand.model import StripModel
 from labstand.model.paper import paper_frequencies
-from labstand.report import modal, optional, plots
+from labstand import modal_view
+from labstand.report import optional, plots
 from labstand.report.closed_loop_section import add_closed_loop_section, is_closed_loop
 from labstand.report.control_section import add_control_section
 from labstand.report.page import Fragment, Page, Table, fragment_of
 from labstand.report.render import Renderer
-from labstand.report.tension import mean_tension_N
+from labstand.archive.tension import mean_tension_N
 
 log = logging.getLogger(__name__)
 
@@ -192,7 +193,7 @@ def _block_section(page: Page, archive: SessionArchive, block: str, renderer: Re
                   f"levels are not comparable, and the model below is scaled for {reference}. Reprocess the "
                   f"points against one drive record.")
     tension_N = mean_tension_N(summaries, nominal)
-    design = modal.design_for(tension_N, meta.session_config)
+    design = modal_view.design_for(tension_N, meta.session_config)
     model = StripModel(design, n_elements)
     fe = model.modes(N_MODES)
     band_top = _band_max_Hz(matrix, fe.frequencies_Hz, f_max_Hz, meta.plan.details)
@@ -222,7 +223,7 @@ def _finish_block(archive: SessionArchive, deferred: _Deferred, renderer: Render
             page.note(f"No updated model for {d.block}: {why}. The comparison below uses the nominal FE model.")
         else:
             fitted = _show_fit(page, d.block, fit, d.matrix.f_Hz, n_elements)
-    scale = modal.drive_scale(d.reference, archive.metadata.rig_config)
+    scale = modal_view.drive_scale(d.reference, archive.metadata.rig_config)
     for tag, wanted in d.picks:
         i = _pick_point(d.matrix, wanted)
         x = float(d.matrix.x_m[i])
@@ -312,7 +313,7 @@ def _mode_section(page: Page, block: str, matrix: FrfMatrix, model: StripModel, 
     if matrix.H.shape[0] < 3:
         page.note(f"Mode shapes of {block} need at least 3 points with an FRF; {matrix.H.shape[0]} available.")
         return None, None
-    peaks = modal.pick_resonances(matrix.f_Hz, matrix.H, N_MODES, f_max_Hz=band_top_Hz)
+    peaks = modal_view.pick_resonances(matrix.f_Hz, matrix.H, N_MODES, f_max_Hz=band_top_Hz)
     if peaks.size == 0:
         page.note(f"No resonance peak found in the FRFs of {block} below {band_top_Hz:.0f} Hz: no mode shapes.")
         return None, None
@@ -324,11 +325,11 @@ def _mode_section(page: Page, block: str, matrix: FrfMatrix, model: StripModel, 
         method = "labstand.fit LSCF poles + LSFD residues (real-rotated), one pole near each peak-picked resonance"
     else:
         page.note(f"{why}; the measured shapes below are peak-picked instead.")
-        picked = modal.quadrature_shapes(matrix.f_Hz, matrix.H, matrix.x_m, peaks)
+        picked = modal_view.quadrature_shapes(matrix.f_Hz, matrix.H, matrix.x_m, peaks)
         measured_f, shapes, method = picked.f_Hz, picked.shapes, picked.method
     fe_at_points = model.mode_shapes(matrix.x_m, N_MODES)
-    M = modal.mac(shapes, fe_at_points)
-    aligned = modal.align_shapes(shapes, fe_at_points)
+    M = modal_view.mac_matrix(shapes, fe_at_points)
+    aligned = modal_view.align_shapes(shapes, fe_at_points)
     x_dense = np.linspace(0.0, model.design.length_m, 400)
     fe_dense = model.mode_shapes(x_dense, N_MODES)
     # FE shapes scaled like the measured ones: unit max |.| at the measured points, sign of the data
@@ -367,8 +368,8 @@ def sweep_figure(measured: Sequence[tuple[float, int, float]], t_lo_N: float, t_
                  session_config: dict, paper: Sequence[tuple[float, int, float]]):
     """The tension-sweep figure with its FE curves computed here (a worker job)."""
     grid = np.linspace(t_lo_N, t_hi_N, SWEEP_TENSIONS)
-    curve = np.vstack([StripModel(modal.design_for(t, session_config), SWEEP_ELEMENTS).modes(N_MODES).frequencies_Hz
-                       for t in grid])
+    curve = np.vstack([StripModel(modal_view.design_for(t, session_config), SWEEP_ELEMENTS)
+                       .modes(N_MODES).frequencies_Hz for t in grid])
     return plots.frequency_vs_tension(measured, grid, curve, paper, "Natural frequencies [Hz] against tension [N]")
 
 

@@ -1,4 +1,8 @@
-"""Modal quantities the report shows: resonance peaks, peak-picked mode shapes, MAC, model scaling.
+"""Measured modes against the model, as the report and the live view show them: resonance peaks,
+peak-picked mode shapes, MAC, and the model's scaling to the FRF's units.
+
+A module of its own, light to import (numpy, the model, the peak finder): the live page's worker
+process needs these and nothing else of :mod:`labstand.report` or :mod:`labstand.fit`.
 
 Peak-picked mode shapes (used when :mod:`labstand.fit` has no identification to offer)
 -------------------------------------------------------------------------------------
@@ -22,13 +26,73 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from labstand.fit.archive_fit import DEFAULT_AMPLIFIER_GAIN, input_scale_for
-# one MAC for the fit and the report
-from labstand.fit.mac import mac_matrix as mac  # noqa: F401  (re-exported by labstand.report)
-from labstand.model import StripDesign
+from labstand.archive.records import FRF_REFERENCES
+from labstand.errors import ConfigError, DataFormatError
+from labstand.model import DEFAULT_AMPLIFIER_GAIN, StripDesign
 from labstand.signals.reprocess import find_frf_peaks
 
 log = logging.getLogger(__name__)
+
+#: Amplifier monitor volts per PZT volt when the rig configuration does not say [V/V].
+DEFAULT_MONITOR_RATIO = 0.01
+
+
+def mac_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """MAC between every column of ``a`` and every column of ``b``.
+
+    MAC_ij = |a_i^H b_j|^2 / ((a_i^H a_i)(b_j^H b_j)), in [0, 1]; insensitive to scale and sign.
+
+    Parameters
+    ----------
+    a : (n_points, n_a) real or complex shapes at the same points as ``b``
+    b : (n_points, n_b)
+
+    Returns
+    -------
+    (n_a, n_b) real
+
+    One MAC for the fit (:func:`labstand.fit.mac_matrix` is this function) and the views.
+    """
+    A = np.atleast_2d(np.asarray(a))
+    B = np.atleast_2d(np.asarray(b))
+    if A.ndim == 2 and A.shape[0] == 1 and B.shape[0] != 1:
+        A = A.T
+    if B.ndim == 2 and B.shape[0] == 1 and A.shape[0] != 1:
+        B = B.T
+    if A.shape[0] != B.shape[0]:
+        raise ValueError(f"shapes must be given at the same points: {A.shape[0]} vs {B.shape[0]} rows")
+    cross = np.abs(A.conj().T @ B) ** 2
+    na = np.sum(np.abs(A) ** 2, axis=0)
+    nb = np.sum(np.abs(B) ** 2, axis=0)
+    den = np.outer(na, nb)
+    return np.divide(cross, den, out=np.zeros_like(cross, dtype=float), where=den > 0)
+
+
+
+
+def _amplifier_config(rig: Mapping[str, Any]) -> Mapping[str, Any]:
+    amp = rig.get("amplifier") if isinstance(rig, Mapping) else None
+    return amp if isinstance(amp, Mapping) else {}
+
+
+def input_scale_for(reference: str, rig_config: Mapping[str, Any]) -> float:
+    """PZT volts per volt of the FRF's reference (labstand.archive.FRF_REFERENCES), from the archived
+    rig configuration: 1/monitor_ratio for monitor volts, the gain for amplifier-input volts."""
+    amp = _amplifier_config(rig_config)
+    if reference == "drive_monitor_V":
+        ratio = float(amp.get("monitor_ratio", DEFAULT_MONITOR_RATIO))
+        if "monitor_ratio" not in amp:
+            log.warning("rig configuration has no amplifier.monitor_ratio; assuming %g", ratio)
+        if not ratio > 0:
+            raise ConfigError("monitor ratio must be positive", key="rig_config.amplifier.monitor_ratio",
+                              value=ratio, allowed="> 0 V/V")
+        return 1.0 / ratio
+    if reference in ("drive_command_V", "amplifier_input_V"):
+        gain = float(amp.get("gain", DEFAULT_AMPLIFIER_GAIN))
+        if "gain" not in amp:
+            log.warning("rig configuration has no amplifier.gain; assuming %g", gain)
+        return gain
+    raise DataFormatError(f"unknown FRF reference {reference!r}; expected one of {', '.join(FRF_REFERENCES)}")
 
 
 @dataclass(frozen=True)
@@ -130,7 +194,7 @@ class DriveScale:
         Amplifier gain [V/V] (passed along; unused with ``drive='pzt'``).
     factor : float
         PZT volts per volt of the FRF's reference [V/V], multiplied onto the model FRF: the same
-        number :func:`labstand.fit.archive_fit.input_scale_for` gives the fit, so the nominal and
+        number :func:`input_scale_for` gives the fit, so the nominal and
         the updated model of one figure are scaled alike.
     explanation : str
         One sentence for the report.

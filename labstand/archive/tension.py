@@ -1,4 +1,4 @@
-"""The tension a block was measured at, as the report's FE models use it."""
+"""The tension a block was measured at, as the report's and the live view's FE models use it."""
 
 from __future__ import annotations
 
