@@ -229,7 +229,7 @@ def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
         archived FRFs). In theory the second stage counts each point's noise twice (it is in the point's
         residual already: Davison and Hinkley 1997, sec. 3.8), but with 20 points the first stage
         alone under-covers (bench_fit_acceptance.py: truth in the 95 % interval for 20-21 of 24
-        parameters), the two stages cover 23 of 24. False: points only, and the raw data is not read
+        parameters), the two stages cover 23 and 24 of 24. False: points only, and the raw data is not read
         (0.4 s less on the dry run)
     kwargs : passed to :func:`fit_frfs` (``loss``, ``bootstrap``, ``identifiability``, ...)
 
