@@ -26,6 +26,7 @@ import traceback
 from collections.abc import Iterator, Sequence
 
 from labstand import __version__, progress
+from labstand.blas import one_thread_by_default
 from labstand.cli.common import (EXIT_BROKEN_PIPE, EXIT_ERROR, EXIT_INTERRUPTED, EXIT_USAGE, Parser, UsageError,
                                  error_document, global_options, merge_global_options, normalise_band_syntax,
                                  one_line)
@@ -127,31 +128,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         _report(exc, command=command, as_json=wants_json, verbose=verbose_guess, internal=True)
         return EXIT_ERROR
     _configure_logging(args.verbose)
-    _one_blas_thread_by_default()
+    one_thread_by_default()  # before any command imports numpy
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE
     with _stop_signals_interrupt():
         return _run(args)
-
-
-#: The BLAS/OpenMP thread counts labstand sets when the environment does not.
-BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def _one_blas_thread_by_default() -> None:
-    """One BLAS thread unless the environment says otherwise (set before numpy loads, which building the
-    parser never does).
-
-    Every matrix labstand factors is small (the strip's model has a few hundred unknowns): a second BLAS
-    thread buys nothing there and, on a shared machine, contends -- the simulated rig's dense eigensolve of
-    a 131-unknown model took 0.46 s with OpenBLAS's two threads and 15 ms with one (load ~3 on 2 cores),
-    which made ``labstand run sessions/periodic.toml`` 1.6x slower.
-    """
-    if "numpy" in sys.modules:  # imported already (a caller embedding main): too late to change, leave it
-        return
-    for name in BLAS_THREAD_VARIABLES:
-        os.environ.setdefault(name, "1")
 
 
 @contextlib.contextmanager

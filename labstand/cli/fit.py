@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 
 from labstand.cli.common import (add_band_option, add_command, check_band, checked_path, emit_json, finite_float,
@@ -138,22 +137,7 @@ def _fmt_std(value: float, std: float) -> str:
     return f"{value:.6g} ± {std:.2g}" if math.isfinite(std) else f"{value:.6g} (exact fit, no std)"
 
 
-def _one_blas_thread() -> None:
-    """One BLAS thread for this process unless the caller chose otherwise (set before numpy loads).
-
-    The fit's matrices are small (band LUs of ~130 unknowns, 40 x 40 LSCF blocks): a second thread gains
-    nothing, and on a shared machine threads waiting for each other's cores cost 10x (bench/bench_fit.py
-    runs the dry-run fit both ways)."""
-    if "numpy" in sys.modules:
-        return
-    from labstand.campaign.engine import BLAS_THREAD_VARIABLES
-
-    for name in BLAS_THREAD_VARIABLES:
-        os.environ.setdefault(name, "1")
-
-
 def cmd_fit(args: argparse.Namespace) -> int:
-    _one_blas_thread()
     if args.frequencies:
         return _fit_table(args)
     if not args.archive:

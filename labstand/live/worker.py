@@ -66,9 +66,9 @@ def pump(stream: BinaryIO, into: "queue.Queue[Any]") -> None:
 
 
 def _lower_priority() -> None:
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    os.environ.setdefault("MKL_NUM_THREADS", "1")
+    from labstand.blas import one_thread_by_default
+
+    one_thread_by_default()
     nice = getattr(os, "nice", None)
     if nice is not None:
         try:

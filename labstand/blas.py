@@ -1,0 +1,25 @@
+"""How many threads BLAS gets: one per process unless the environment says otherwise.
+
+Every matrix labstand factors is small (the strip's model has a few hundred unknowns, the LSCF blocks
+40 x 40): a second BLAS thread buys nothing there and, on a shared 2-core machine, threads waiting for
+each other's cores cost 10x (the simulated rig's dense eigensolve of a 131-unknown model took 0.46 s
+with OpenBLAS's two threads and 15 ms with one). Campaign workers and the live page's worker get one
+thread each for the same reason, so N processes never oversubscribe N cores.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+#: The BLAS/OpenMP thread counts labstand sets when the environment does not.
+BLAS_THREAD_VARIABLES: tuple[str, ...] = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def one_thread_by_default() -> None:
+    """Set one BLAS thread for this process unless the environment chose a number (it must run before
+    numpy is imported; once numpy is loaded it is too late, and this does nothing)."""
+    if "numpy" in sys.modules:
+        return
+    for name in BLAS_THREAD_VARIABLES:
+        os.environ.setdefault(name, "1")
