@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import Any
 
 from labstand.cli.common import add_command, add_visa_library_option, checked_path, emit_json, finite_float, positive_int
