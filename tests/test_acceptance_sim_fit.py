@@ -14,6 +14,7 @@ bench/bench_fit_acceptance.py for what the default settings add) and the fit use
 elements; bench/bench_fit_acceptance.py runs six such days at 128 elements.
 """
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +23,8 @@ import pytest
 from fit_cases import NOMINAL_PATCH_KV_PA_S, SimCase, run_case
 from labstand.archive import SessionArchive
 from labstand.fit import fit_archive
-from labstand.model import StripModel
-from labstand.report.modal import drive_scale
+from labstand.modal_view import drive_scale
+from labstand.model import StripDesign, StripModel
 
 CASE = SimCase("acceptance", seed=94, nominal_N=9.6, loadcell_offset_N=0.2, edge_m=0.018, kv_factor=2.0,
                actuator=1.05, creep_N=0.11, creep_time_constant_s=300.0, jump_N=-0.25, jump_at_move=6,
@@ -77,6 +78,21 @@ def test_fit_recovers_the_simulated_truth(day, fit):
     assert not any(p.at_bound for p in r.parameters)
 
 
+def test_resampling_bursts_too_counts_the_noise_twice(day, fit):
+    # points alone: each point's residual carries its own noise, so the replicates see it once, plus the
+    # model-form term; resampling the bursts as well adds that noise again (Davison and Hinkley 1997, sec. 3.8):
+    # wider intervals (+14 to +33 % here). With ~20 points the narrower ones under-cover
+    # (bench_fit_acceptance.py), so the default resamples both
+    both = fit_archive(day.archive, n_elements=N_ELEMENTS, bootstrap=400).result
+    points = fit_archive(day.archive, n_elements=N_ELEMENTS, resample_bursts=False, bootstrap=400).result
+    assert both.bootstrap_resampled_bursts and not points.bootstrap_resampled_bursts
+    for name in ("patch_position_m", "kv_scale", "actuator_scale"):
+        p, q = points.parameter(name), both.parameter(name)
+        width_points, width_both = np.diff(p.interval_95)[0], np.diff(q.interval_95)[0]
+        assert width_points >= 0.9 * 2 * 1.96 * p.std_model_form, name
+        assert width_both > 1.05 * width_points, name
+
+
 def test_the_bare_strips_damping_is_reported_as_not_identifiable(day):
     r = fit_archive(day.archive, n_elements=N_ELEMENTS, free="tension,patch_position,kv_patch,kv_strip,actuator",
                     bootstrap=50).result
@@ -89,6 +105,21 @@ def test_the_bare_strips_damping_is_reported_as_not_identifiable(day):
     # < 0.2 %), so the model-form std stays of the order of the white-noise one (0.6x here: the periodic
     # records' residual is nearly white)
     assert np.isfinite(patch.std_model_form) and 0.3 * patch.std < patch.std_model_form < 3 * patch.std
+
+
+def test_the_patch_stiffness_is_identifiable_and_found_from_a_wrong_start(day):
+    # unlike the bare strip's damping, the patch's stiffness moves the modes apart: x2 shifts them by +1.0,
+    # +1.8 and +1.5 % (a tension change moves all three alike), against frequencies known to ~1e-5; so the
+    # FRFs pin it to ~1e-4 although it correlates with the tension (-0.95 on the dry run), and a fit started
+    # 50 % off comes back to the world's value
+    start = StripDesign().with_tension(CASE.nominal_N)
+    start = replace(start, patch=replace(start.patch, stiffness_scale=1.5))
+    r = fit_archive(day.archive, n_elements=N_ELEMENTS, design=start, bootstrap=0,
+                    free="tension,patch_position,kv_patch,patch_stiffness,actuator").result
+    stiffness = r.parameter("patch_stiffness_scale")
+    assert stiffness.identifiable and not stiffness.at_bound
+    assert stiffness.value == pytest.approx(1.0, abs=max(5 * stiffness.std_model_form, 2e-3))
+    assert stiffness.std < 2e-3
 
 
 def test_measured_and_model_levels_agree_through_the_drive_reference(day, fit):

@@ -331,7 +331,7 @@ def test_the_fit_options_of_labstand_fit_reach_every_source_of_a_fit_campaign(ar
     """--exclude-points, --tension-model, --loss, --loss-scale, --no-identifiability and --jacobian: the same
     grammar as ``labstand fit``, and a campaign row equals the single fit run with them."""
     given = ["--exclude-points", "2", "--tension-model", "block", "--loss", "soft_l1", "--loss-scale", "2.5",
-             "--no-identifiability", "--jacobian", "analytic"]
+             "--no-identifiability", "--jacobian", "analytic", "--no-chain-response", "--bootstrap-points-only"]
     doc = _json(capsys, ["campaign", str(archives[2]), "--do", "fit", *CHEAP_FIT, *given, "--workers", "1",
                          "--out", str(tmp_path / "fits.csv"), "--json", "--quiet"])
     single = _json(capsys, ["fit", str(archives[2]), *CHEAP_FIT, *given, "--json"])
@@ -340,9 +340,9 @@ def test_the_fit_options_of_labstand_fit_reach_every_source_of_a_fit_campaign(ar
     assert row["tension_N"] == single["parameters"]["tension_N"]["value"]
     assert row["residual_rms"] == single["residual"]["rms"] and json.loads(row["modes"]) == single["modes"]
     assert {k: doc["options"][k] for k in ("exclude_points", "tension_model", "loss", "loss_scale",
-                                           "identifiability", "jacobian")} == \
+                                           "identifiability", "jacobian", "chain_response", "resample_bursts")} == \
         {"exclude_points": [2], "tension_model": "block", "loss": "soft_l1", "loss_scale": 2.5,
-         "identifiability": False, "jacobian": "analytic"}
+         "identifiability": False, "jacobian": "analytic", "chain_response": False, "resample_bursts": False}
     plain = run([archives[2]], FitTask(free="tension", bootstrap=0, n_elements=32), workers=1).iloc[0]
     assert plain["n_points"] == 6 and plain["residual_rms"] != row["residual_rms"]   # the options did something
 
@@ -356,9 +356,12 @@ def test_fit_campaign_options_keep_labstand_fits_grammar_and_defaults(archives, 
 
     library = {**{k: p.default for k, p in inspect.signature(fit_frfs).parameters.items()},
                **{k: p.default for k, p in inspect.signature(fit_archive).parameters.items()}}
-    cli = {**FRF_FIT_DEFAULTS, "identifiability": not FRF_FIT_DEFAULTS["no_identifiability"]}
+    cli = {**FRF_FIT_DEFAULTS, "identifiability": not FRF_FIT_DEFAULTS["no_identifiability"],
+           "chain_response": not FRF_FIT_DEFAULTS["no_chain_response"],
+           "resample_bursts": not FRF_FIT_DEFAULTS["bootstrap_points_only"]}
     task = FitTask().options()
-    for key in ("exclude_points", "tension_model", "loss", "loss_scale", "bootstrap", "identifiability", "jacobian"):
+    for key in ("exclude_points", "tension_model", "loss", "loss_scale", "bootstrap", "identifiability", "jacobian",
+                "chain_response", "resample_bursts"):
         assert cli[key] == library[key], key
         if key != "bootstrap":                                     # the task's None: the fit's own default
             assert task[key] == (list(library[key]) if isinstance(library[key], tuple) else library[key]), key

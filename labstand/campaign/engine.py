@@ -27,6 +27,7 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
+from labstand.blas import BLAS_THREAD_VARIABLES
 from labstand.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -34,7 +35,6 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 R = TypeVar("R")
 
-BLAS_THREAD_VARIABLES: tuple[str, ...] = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 #: Dask settings of the LocalCluster a campaign starts (its scheduler, nannies and workers), so that a task
 #: costs a worker what it costs the serial loop.
 #: Dask's defaults made a fit take 1.48x its serial CPU time on the task's thread and 1.83x in the whole worker

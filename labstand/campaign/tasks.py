@@ -182,6 +182,10 @@ class FitTask(_TaskOptions):
     identifiability : hold at their start the parameters the data cannot pin down (False:
         ``--no-identifiability``)
     jacobian : 'analytic' or 'fd' model sensitivities (``--jacobian``)
+    chain_response : also fit the measurement chain's response common to every point (False:
+        ``--no-chain-response``)
+    resample_bursts : archives: the bootstrap resamples each point's raw bursts too (False:
+        ``--bootstrap-points-only``)
     """
 
     free: tuple[str, ...] | str | None = None
@@ -199,6 +203,8 @@ class FitTask(_TaskOptions):
     loss_scale: float = 3.0
     identifiability: bool = True
     jacobian: str = "analytic"
+    chain_response: bool = True
+    resample_bursts: bool = True
     name: ClassVar[str] = "fit"
 
     def __post_init__(self) -> None:
@@ -235,8 +241,9 @@ class FitTask(_TaskOptions):
             raise ConfigError("robust loss scale must be positive", key="loss_scale", value=self.loss_scale,
                               allowed="> 0 (median point RMS residuals)")
         object.__setattr__(self, "loss_scale", float(self.loss_scale))
-        if not isinstance(self.identifiability, bool):
-            raise ConfigError("identifiability is True or False", key="identifiability", value=self.identifiability)
+        for key in ("identifiability", "chain_response", "resample_bursts"):
+            if not isinstance(getattr(self, key), bool):
+                raise ConfigError(f"{key} is True or False", key=key, value=getattr(self, key), allowed="True, False")
         prior = self.tension_prior
         if prior is not None and prior != "loadcell":
             mean, std = (float(v) for v in prior)  # type: ignore[union-attr]
@@ -253,7 +260,7 @@ class FitTask(_TaskOptions):
         return dict(free=self.free, band_Hz=self.band_Hz, tension_prior=prior, n_elements=self.n_elements,
                     method=self.method, exclude_points=self.exclude_points, tension_model=self.tension_model,
                     loss=self.loss, loss_scale=self.loss_scale, identifiability=self.identifiability,
-                    jacobian=self.jacobian, **bootstrap)
+                    jacobian=self.jacobian, chain_response=self.chain_response, **bootstrap)
 
     @staticmethod
     def _row(fit) -> dict[str, Any]:
@@ -273,7 +280,8 @@ class FitTask(_TaskOptions):
             if not blocks:
                 raise DataFormatError(f"{source}: no block has any finished point")
             return _per_block(blocks, lambda block: self._row(fit_archive(
-                source, block=block, estimator=self.estimator, **self._fit_options())))
+                source, block=block, estimator=self.estimator, resample_bursts=self.resample_bursts,
+                **self._fit_options())))
         sets = {s.name: s for s in read_frf_source(source, estimator=self.estimator).sets}
 
         def work(name: str) -> dict[str, Any]:

@@ -26,6 +26,7 @@ import traceback
 from collections.abc import Iterator, Sequence
 
 from labstand import __version__, progress
+from labstand.blas import one_thread_by_default
 from labstand.cli.common import (EXIT_BROKEN_PIPE, EXIT_ERROR, EXIT_INTERRUPTED, EXIT_USAGE, Parser, UsageError,
                                  error_document, global_options, merge_global_options, normalise_band_syntax,
                                  one_line)
@@ -127,6 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _report(exc, command=command, as_json=wants_json, verbose=verbose_guess, internal=True)
         return EXIT_ERROR
     _configure_logging(args.verbose)
+    one_thread_by_default()  # before any command imports numpy
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE

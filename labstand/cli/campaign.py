@@ -19,7 +19,8 @@ TASK_NAMES = ("identify", "fit", "reprocess")
 TASK_OPTIONS: dict[str, tuple[str, ...]] = {
     "free": ("fit",), "tension_prior": ("fit",), "elements": ("fit",), "method": ("fit",), "bootstrap": ("fit",),
     "tension_N": ("fit",), "exclude_points": ("fit",), "tension_model": ("fit",), "loss": ("fit",),
-    "loss_scale": ("fit",), "no_identifiability": ("fit",), "jacobian": ("fit",),
+    "loss_scale": ("fit",), "no_identifiability": ("fit",), "jacobian": ("fit",), "no_chain_response": ("fit",),
+    "bootstrap_points_only": ("fit",),
     "x_mm": ("fit", "identify"), "order": ("identify",), "modes": ("identify",),
     "window": ("identify", "reprocess"), "averages": ("identify", "reprocess"),
     "drive_channel": ("identify", "reprocess"), "nperseg": ("identify", "reprocess"), "frf_dir": ("reprocess",),
@@ -130,7 +131,9 @@ def _task(args: argparse.Namespace):
             prior = (prior.mean_N, prior.std_N)
         fit = {"exclude_points": args.exclude_points, "tension_model": args.tension_model, "loss": args.loss,
                "loss_scale": args.loss_scale, "jacobian": args.jacobian,
-               "identifiability": None if args.no_identifiability is None else not args.no_identifiability}
+               **{key: None if getattr(args, flag) is None else not getattr(args, flag)
+                  for key, flag in (("identifiability", "no_identifiability"), ("chain_response", "no_chain_response"),
+                                    ("resample_bursts", "bootstrap_points_only"))}}
         return task_named("fit", free=args.free, band_Hz=band, estimator=args.estimator, tension_prior=prior,
                           n_elements=args.elements, method=args.method or "direct", bootstrap=args.bootstrap,
                           x_m=x_m, tension_N=args.tension_N, **{k: v for k, v in fit.items() if v is not None})

@@ -14,8 +14,10 @@ FREQUENCY_TABLE_PAPER = "paper"
 
 FREE_HELP = (
     "comma-separated parameters to fit: tension, patch_position, patch_mass, patch_stiffness, kv_strip, "
-    "kv_patch, kv_damping (both Kelvin-Voigt coefficients by one factor), air_damping, actuator (default "
-    "tension,patch_position,kv_damping,actuator; table fits also tension_scale, tension_offset). What FRFs "
+    "kv_patch, kv_damping (both Kelvin-Voigt coefficients by one factor), air_damping, actuator, lead_wire "
+    "(the bimorph's lead wires: a spring at the patch's centre, N/m). Default "
+    "tension,patch_position,kv_damping,actuator; table fits: patch_position,patch_mass,lead_wire, and "
+    "also tension_scale, tension_offset. What FRFs "
     "can tell apart: the actuator only as the product of the bimorph's moment per volt x the amplifier gain "
     "x the vibrometer's scale factor (an error in either calibration lands in 'actuator'); the tension "
     "together with the patch mass (their effects are nearly collinear, so free both only with a load-cell "
@@ -67,7 +69,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 #: Defaults of the FRF fit's options below (labstand.fit's own; literal here: building a parser imports no numpy).
 FRF_FIT_DEFAULTS: dict[str, object] = {"exclude_points": (), "tension_model": "loadcell", "loss": "huber",
-                                       "loss_scale": 3.0, "bootstrap": 200, "no_identifiability": False,
+                                       "loss_scale": 3.0, "bootstrap": 200, "bootstrap_points_only": False,
+                                       "no_identifiability": False, "no_chain_response": False,
                                        "jacobian": "analytic"}
 
 
@@ -87,9 +90,15 @@ def add_frf_fit_options(p, *, defaults: bool = True) -> None:
                    help="a point beyond C x the median point's RMS residual is down-weighted (default 3)")
     p.add_argument("--bootstrap", type=nonnegative_int, default=d["bootstrap"], metavar="N",
                    help="bootstrap replicates over points and bursts for the 95 %% intervals (0: none; "
-                        "default 200, ~0.3 s)")
+                        "default 200: ~0.1 s, reading the bursts ~0.4 s on the dry run)")
+    p.add_argument("--bootstrap-points-only", action="store_true", default=d["bootstrap_points_only"],
+                   help="archive: the bootstrap resamples points only and reads no raw burst (faster; with "
+                        "~20 points its intervals are too narrow: see README, error bars)")
     p.add_argument("--no-identifiability", action="store_true", default=d["no_identifiability"],
                    help="fit every free parameter even when the data cannot pin it down")
+    p.add_argument("--no-chain-response", action="store_true", default=d["no_chain_response"],
+                   help="take the measurement chain as flat: fit no log-gain ~ f^2 and no delay common to every "
+                        "point (by default both are fitted; a flat gain error is in 'actuator' either way)")
     p.add_argument("--jacobian", choices=("analytic", "fd"), default=d["jacobian"],
                    help="model sensitivities: analytic (default) or finite differences (slower; for comparison)")
 
@@ -168,10 +177,12 @@ def cmd_fit(args: argparse.Namespace) -> int:
                    tension_prior=_prior(args.tension_prior), n_elements=args.elements or DEFAULT_ELEMENTS,
                    exclude_points=args.exclude_points, tension_model=args.tension_model, loss=args.loss,
                    loss_scale=args.loss_scale, bootstrap=args.bootstrap,
-                   identifiability=not args.no_identifiability, jacobian=args.jacobian)
+                   identifiability=not args.no_identifiability, jacobian=args.jacobian,
+                   chain_response=not args.no_chain_response)
     x_m = parse_x_mm(args.x_mm)
     if source_kind(args.archive) == "archive" and x_m is None and args.tension_N is None:
-        fit = fit_archive(args.archive, block=args.block, estimator=args.estimator, **options)
+        fit = fit_archive(args.archive, block=args.block, estimator=args.estimator,
+                          resample_bursts=not args.bootstrap_points_only, **options)
     else:
         sets = read_frf_source(args.archive, blocks=[args.block] if args.block and source_kind(args.archive) ==
                                "archive" else None, estimator=args.estimator, geometry=args.geometry).sets
@@ -197,7 +208,7 @@ def _print_archive_fit(fit) -> None:
           f"in {fit.elapsed_s:.2f} s")
     print(f"{'parameter':<24} {'value ± std':>26} {'model-form std':>14} {'95 % interval':>28} {'unit':<6} "
           f"{'start':>10}")
-    for p in list(r.parameters) + ([r.drift] if r.drift is not None else []):
+    for p in list(r.parameters) + ([r.drift] if r.drift is not None else []) + list(r.chain):
         if not p.identifiable:
             print(f"{p.name:<24} {p.value:>26.6g} {'':>14} {'':>28} {p.unit:<6} {p.initial:>10.4g}  {p.note}")
             continue

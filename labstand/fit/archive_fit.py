@@ -46,12 +46,11 @@ from labstand.errors import ConfigError, DataFormatError
 from labstand.fit.update import (DEFAULT_BAND_HZ, DEFAULT_FREE, BurstSpectra, TensionPrior, UpdateResult,
                                  fit_frfs)
 from labstand.io.frfset import FrfSet
+from labstand.modal_view import input_scale_for  # noqa: F401  (the fit's drive scale; also exported here)
 from labstand.model.design import StripDesign
 
 log = logging.getLogger(__name__)
 
-DEFAULT_MONITOR_RATIO = 0.01
-DEFAULT_AMPLIFIER_GAIN = 50.0
 #: Floor on the load-cell prior's sigma [N]: the readings' scatter understates calibration error.
 MIN_PRIOR_STD_N = 0.05
 TENSION_MODELS: tuple[str, ...] = ("loadcell", "readings", "drift", "block")
@@ -121,31 +120,6 @@ class ArchiveFit:
                     "fit_elapsed_s": self.result.elapsed_s,
                     "elapsed_s": self.elapsed_s if math.isfinite(self.elapsed_s) else self.result.elapsed_s})
         return out
-
-
-def _amplifier_config(rig: Mapping[str, Any]) -> Mapping[str, Any]:
-    amp = rig.get("amplifier") if isinstance(rig, Mapping) else None
-    return amp if isinstance(amp, Mapping) else {}
-
-
-def input_scale_for(reference: str, rig_config: Mapping[str, Any]) -> float:
-    """PZT volts per volt of the FRF's reference (labstand.archive.FRF_REFERENCES), from the archived
-    rig configuration: 1/monitor_ratio for monitor volts, the gain for amplifier-input volts."""
-    amp = _amplifier_config(rig_config)
-    if reference == "drive_monitor_V":
-        ratio = float(amp.get("monitor_ratio", DEFAULT_MONITOR_RATIO))
-        if "monitor_ratio" not in amp:
-            log.warning("rig configuration has no amplifier.monitor_ratio; assuming %g", ratio)
-        if not ratio > 0:
-            raise ConfigError("monitor ratio must be positive", key="rig_config.amplifier.monitor_ratio",
-                              value=ratio, allowed="> 0 V/V")
-        return 1.0 / ratio
-    if reference in ("drive_command_V", "amplifier_input_V"):
-        gain = float(amp.get("gain", DEFAULT_AMPLIFIER_GAIN))
-        if "gain" not in amp:
-            log.warning("rig configuration has no amplifier.gain; assuming %g", gain)
-        return gain
-    raise DataFormatError(f"unknown FRF reference {reference!r}; expected one of {', '.join(FRF_REFERENCES)}")
 
 
 def _window(details: Mapping[str, Any]) -> str:
@@ -251,8 +225,12 @@ def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
     tension_model : 'loadcell', 'readings', 'drift' or 'block' (see the module docstring)
     exclude_points : 1-based point numbers (point index + 1, as ``labstand run`` prints them) to
         leave out
-    resample_bursts : let the bootstrap resample each point's raw bursts (when they reproduce the
-        archived FRFs); False: points only, and the raw data is not read
+    resample_bursts : let the bootstrap resample each point's raw bursts too (when they reproduce the
+        archived FRFs). In theory the second stage counts each point's noise twice (it is in the point's
+        residual already: Davison and Hinkley 1997, sec. 3.8), but with 20 points the first stage
+        alone under-covers (bench_fit_acceptance.py: truth in the 95 % interval for 20-21 of 24
+        parameters), the two stages cover 23 and 24 of 24. False: points only, and the raw data is not read
+        (0.4 s less on the dry run)
     kwargs : passed to :func:`fit_frfs` (``loss``, ``bootstrap``, ``identifiability``, ...)
 
     Returns
