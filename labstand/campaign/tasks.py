@@ -233,10 +233,10 @@ class FitTask(_TaskOptions):
             raise ConfigError("points to leave out are 1-based point numbers", key="exclude_points",
                               value=self.exclude_points, allowed="whole numbers >= 1, e.g. (12, 17)")
         object.__setattr__(self, "exclude_points", tuple(sorted(set(points))))
-        for key, allowed in (("tension_model", TENSION_MODELS), ("loss", LOSSES), ("jacobian", JACOBIANS)):
+        for key, what, allowed in (("tension_model", "tension model", TENSION_MODELS), ("loss", "robust loss", LOSSES),
+                                   ("jacobian", "Jacobian", JACOBIANS)):
             if getattr(self, key) not in allowed:
-                raise ConfigError(f"unknown {key.replace('_', ' ').replace('jacobian', 'Jacobian')}", key=key, value=getattr(self, key),
-                                  allowed=", ".join(allowed))
+                raise ConfigError(f"unknown {what}", key=key, value=getattr(self, key), allowed=", ".join(allowed))
         if not (isinstance(self.loss_scale, (int, float)) and math.isfinite(self.loss_scale) and self.loss_scale > 0):
             raise ConfigError("robust loss scale must be positive", key="loss_scale", value=self.loss_scale,
                               allowed="> 0 (median point RMS residuals)")
