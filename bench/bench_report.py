@@ -119,8 +119,10 @@ def main() -> int:
             subprocess.run([sys.executable, "-m", "labstand.cli", "run", str(SESSION), "--out", str(archive),
                             "--no-report", "--quiet"], cwd=ROOT, check=True, capture_output=True)
         out = Path(tmp) / "report"
-        parallel = timed(["report", str(archive), "--out", str(out)], args.repeat)
-        serial = timed(["report", str(archive), "--out", str(out), "--workers", "0"], args.repeat)
+        parallel = serial = float("inf")
+        for _ in range(args.repeat):  # interleaved: a machine whose speed drifts favours neither
+            parallel = min(parallel, timed(["report", str(archive), "--out", str(out)], 1))
+            serial = min(serial, timed(["report", str(archive), "--out", str(out), "--workers", "0"], 1))
         size = (out / "index.html").stat().st_size
         with_report, without = report_phase_of_run(Path(tmp), args.repeat)
         print(f"labstand report of the dry run (subprocess: start-up, imports, SHA-256 check), best of {args.repeat}:")
