@@ -2,8 +2,9 @@
 
 The page is one self-contained file: inline CSS and every figure embedded, as inline SVG
 (:mod:`labstand.report.plots`) or a base64 PNG (a matplotlib figure); each ``<figure>`` keeps its
-name in ``data-name``. So the report can be mailed or opened from a USB stick in any browser. Figures and whole sections may be futures (:mod:`labstand.report.render`) that are
-resolved when the page is rendered.
+name in ``data-name``. So the report can be mailed or opened from a USB stick in any browser.
+Figures and whole sections may be futures (:mod:`labstand.report.render`) that are resolved when the
+page is rendered.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence, Union
+
+from labstand.report.plots import ID_PREFIX
 
 Part = Union[str, Future]
 
@@ -157,8 +160,6 @@ class _FigurePart:
         data = self.image.result() if isinstance(self.image, Future) else self.image
         name, caption = html.escape(self.name), html.escape(self.caption)
         if isinstance(data, str):
-            from labstand.report.plots import ID_PREFIX
-
             # the figure's ids (its clip paths) take its name, so no two figures on the page share one
             slug = re.sub(r"[^A-Za-z0-9_-]", "-", self.name)
             return (f'<figure data-name="{name}">{data.replace(ID_PREFIX, slug)}'
