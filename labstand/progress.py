@@ -42,6 +42,14 @@ def _in_notebook(tqdm_class: type) -> bool:
     return tqdm_class.__module__.startswith("tqdm.notebook")
 
 
+def _in_jupyter_kernel() -> bool:
+    """True inside a running Jupyter kernel (where tqdm.auto draws a widget), without importing anything:
+    ipykernel merely imported (by a test, a library) is not a kernel running this code."""
+    ipython = sys.modules.get("IPython")
+    shell = ipython.get_ipython() if ipython is not None and hasattr(ipython, "get_ipython") else None
+    return shell is not None and getattr(shell, "kernel", None) is not None
+
+
 def _is_terminal(stream: Any) -> bool:
     try:
         return bool(stream.isatty())
@@ -65,7 +73,7 @@ def bar(total: int | None = None, *, desc: str, unit: str = "step", file: Any = 
         Where to draw (default stderr); a bar is drawn only if it is a terminal (or in Jupyter).
     """
     stream = sys.stderr if file is None else file
-    show = _enabled.get() and _current.get() is None and ("ipykernel" in sys.modules or _is_terminal(stream))
+    show = _enabled.get() and _current.get() is None and (_in_jupyter_kernel() or _is_terminal(stream))
     if show:
         from tqdm.auto import tqdm  # only when a bar is drawn: tqdm.auto looks for IPython widgets (~0.3 s)
     else:

@@ -70,3 +70,17 @@ def test_bad_paths_are_one_line_errors(tmp_path, capsys, argv, expected):
     assert main([a.format(npz=npz, archive=tmp_path / "arch") for a in argv]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and expected.format(npz=npz) in err[0] and "Traceback" not in err[0]
+
+
+def test_ipykernel_imported_without_a_running_kernel_draws_no_bar(monkeypatch):
+    # the minimum-versions environment imports ipykernel through ipywidgets: that is not a notebook
+    import types
+
+    monkeypatch.setitem(sys.modules, "ipykernel", types.ModuleType("ipykernel"))
+    fake_ipython = types.ModuleType("IPython")
+    fake_ipython.get_ipython = lambda: None
+    monkeypatch.setitem(sys.modules, "IPython", fake_ipython)
+    stream = io.StringIO()
+    with progress.enabled(True), progress.bar(total=3, desc="work", file=stream) as meter:
+        meter.update()
+    assert stream.getvalue() == ""
