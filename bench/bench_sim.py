@@ -14,6 +14,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import scipy.signal  # noqa: F401  (the simulated rig's filters need it: its 1.1 s import is start-up, not a point's work)
+
 from labstand.rig import Rig
 from labstand.scan import load_session
 from labstand.sim.backends import factory, world_of
