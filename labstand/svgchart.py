@@ -220,23 +220,10 @@ class Panel:
         """Markers at (xs, ys): ``shape`` 'circle', 'square', 'plus' or 'dot' (a small filled circle)."""
         px, py = self._px(xs, ys, right)
         ok = np.isfinite(px) & np.isfinite(py)
-        px, py = px[ok] * _Q, py[ok] * _Q
-        r = radius * _Q
         tip = f"<title>{html.escape(label)}</title>" if label else ""
-        fill = "none" if hollow else color
-        if shape == "plus":
-            d = "".join(f"M{cx - r:.0f} {cy:.0f}h{2 * r:.0f}M{cx:.0f} {cy - r:.0f}v{2 * r:.0f}" for cx, cy in zip(px, py))
-            if d:
-                self._items.append(f'<path d="{d}" stroke="{color}" stroke-width="{_Q:g}" fill="none">{tip}</path>')
-            return
-        if shape == "square":
-            d = "".join(f"M{cx - r:.0f} {cy - r:.0f}h{2 * r:.0f}v{2 * r:.0f}h{-2 * r:.0f}z" for cx, cy in zip(px, py))
-        else:
-            rr = 0.5 * r if shape == "dot" else r
-            d = "".join(f"M{cx - rr:.0f} {cy:.0f}a{rr:.0f} {rr:.0f} 0 1 0 {2 * rr:.0f} 0a{rr:.0f} {rr:.0f} 0 1 0 "
-                        f"{-2 * rr:.0f} 0" for cx, cy in zip(px, py))
-        if d:
-            self._items.append(f'<path d="{d}" fill="{fill}" stroke="{color}" stroke-width="{_Q:g}">{tip}</path>')
+        path = _marker_path(px[ok] * _Q, py[ok] * _Q, radius * _Q, color, shape=shape, hollow=hollow, tip=tip)
+        if path:
+            self._items.append(path)
 
     def bars(self, xs: np.ndarray, heights: np.ndarray, width: float, colors: Sequence[str] | str, *,
              label: str = "") -> None:
@@ -290,7 +277,8 @@ class Panel:
 
     def legend(self, rows: Sequence[tuple[str, str, str] | tuple[str, str, str, str]], *,
                corner: str = "upper right") -> None:
-        """Legend rows (colour, dash, text[, kind]); kind 'line' (default), 'circle', 'square', 'plus', 'bar'."""
+        """Legend rows (colour, dash, text[, kind]); kind 'line' (default), 'circle' (filled), 'ring' (a hollow
+        circle), 'square' (hollow), 'plus', 'bar'."""
         self._legend = [(r[0], r[1], r[2], r[3] if len(r) > 3 else "line") for r in rows]  # type: ignore[misc]
         self._legend_corner = corner
 
@@ -316,10 +304,9 @@ class Panel:
                 out.append(f'<rect x="{x0 + 4 * q:.0f}" y="{yy - 5 * q:.0f}" width="{12 * q}" height="{10 * q}" '
                            f'fill="{color}"/>')
             else:
-                mark = Panel(0, 0, 1, 1, (0, 1), (0, 1))
-                mark.markers(np.array([0.0]), np.array([1.0]), color, hollow=(kind != "circle" or dash == "hollow"),
-                             shape=kind)
-                out.append(f'<g transform="translate({x0 + 10 * q:.0f} {yy:.0f})">{"".join(mark._items)}</g>')
+                shape = "circle" if kind == "ring" else kind
+                out.append(_marker_path(np.array([x0 + 10 * q]), np.array([yy]), 3.0 * q, color, shape=shape,
+                                        hollow=kind != "circle"))
             out.append(f'<text x="{x0 + 25 * q:.0f}" y="{yy + 4 * q:.0f}">{html.escape(text)}</text>')
         return "".join(out)
 
@@ -370,6 +357,23 @@ class Panel:
                        f"{html.escape(self.title)}</text>")
         out.append(self._render_legend())
         return "".join(out)
+
+
+def _marker_path(px: np.ndarray, py: np.ndarray, r: float, color: str, *, shape: str, hollow: bool,
+                 tip: str = "") -> str:
+    """One ``<path>`` of markers centred on (px, py), radius ``r`` (all in tenths of a pixel); '' for none.
+    ``shape`` 'circle', 'square', 'plus' or 'dot' (a small filled circle)."""
+    if shape == "plus":
+        d = "".join(f"M{cx - r:.0f} {cy:.0f}h{2 * r:.0f}M{cx:.0f} {cy - r:.0f}v{2 * r:.0f}" for cx, cy in zip(px, py))
+        return f'<path d="{d}" stroke="{color}" stroke-width="{_Q:g}" fill="none">{tip}</path>' if d else ""
+    if shape == "square":
+        d = "".join(f"M{cx - r:.0f} {cy - r:.0f}h{2 * r:.0f}v{2 * r:.0f}h{-2 * r:.0f}z" for cx, cy in zip(px, py))
+    else:
+        rr = 0.5 * r if shape == "dot" else r
+        d = "".join(f"M{cx - rr:.0f} {cy:.0f}a{rr:.0f} {rr:.0f} 0 1 0 {2 * rr:.0f} 0a{rr:.0f} {rr:.0f} 0 1 0 "
+                    f"{-2 * rr:.0f} 0" for cx, cy in zip(px, py))
+    fill = "none" if hollow else color
+    return f'<path d="{d}" fill="{fill}" stroke="{color}" stroke-width="{_Q:g}">{tip}</path>' if d else ""
 
 
 def _limits(lim: tuple[float, float], log: bool) -> tuple[float, float]:

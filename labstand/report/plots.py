@@ -335,5 +335,5 @@ def stabilization(chart_data, *, identified_Hz: Sequence[float] | None = None,
     panel.markers(c.frequency_Hz[freq_only], c.order[freq_only], TAB10[0], radius=3.0, shape="plus", label="stable f")
     panel.markers(c.frequency_Hz[full], c.order[full], TAB10[3], radius=3.0, hollow=True, label="stable f, zeta, MPF")
     panel.legend([("#999999", "", "new", "circle"), (TAB10[0], "", "stable f", "plus"),
-                  (TAB10[3], "hollow", "stable f, ζ, MPF", "circle")], corner="upper left")
+                  (TAB10[3], "", "stable f, ζ, MPF", "ring")], corner="upper left")
     return _svg([panel], height, title)

@@ -11,6 +11,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from labstand.svgchart import db_limits
+
 
 def agg_figure(width_in: float = 9.0, height_in: float = 5.0) -> Figure:
     """A Figure on the Agg canvas (no pyplot, no display) with fixed margins in inches."""
@@ -25,10 +27,8 @@ def agg_figure(width_in: float = 9.0, height_in: float = 5.0) -> Figure:
 def clip_db(ax, level_dB: np.ndarray, span_dB: float = 100.0) -> None:
     """Keep the dB axis to ``span_dB`` below the highest level: a velocity FRF falls to -inf dB at 0 Hz
     and would otherwise squeeze the resonances into the top of the panel."""
-    finite = level_dB[np.isfinite(level_dB)]
-    if finite.size:
-        top = float(finite.max())
-        ax.set_ylim(max(float(finite.min()), top - span_dB) - 3.0, top + 5.0)
+    if np.isfinite(level_dB).any():
+        ax.set_ylim(*db_limits([level_dB], span_dB))
 
 
 def png_bytes(fig: Figure) -> bytes:
