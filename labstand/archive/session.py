@@ -515,7 +515,7 @@ class SessionArchive:
             archive._journal = Journal(archive.directory / EVENTS_FILE)
             journaled = {(str(e.get("block")), e.get("point_index")) for e in archive.events()
                          if e.get("kind") == "point_done" and isinstance(e.get("point_index"), int)}
-            unjournaled = {f"{block}/{index}": atomic.file_sha256(path) for block in archive.blocks()
+            unjournaled = {f"{block}/{index}": _sha256_of(path) for block in archive.blocks()
                            for index, path in archive._point_paths(block).items() if (block, index) not in journaled}
             archive.record_event("resume", previous_status=previous,
                                  completed={b: len(archive.completed_points(b)) for b in archive.blocks()},
@@ -654,7 +654,7 @@ class SessionArchive:
         if path.exists():
             raise ArchiveError(f"{path} already exists; a block's controller is never overwritten")
         write_controller_file(path, block=block, tension_N=tension_N, fs_Hz=fs_Hz, arrays=arrays, design=design)
-        relative, digest = str(path.relative_to(self.directory).as_posix()), atomic.file_sha256(path)
+        relative, digest = str(path.relative_to(self.directory).as_posix()), _sha256_of(path)
         self.record_event("control_design", block=block, tension_N=tension_N, fs_Hz=fs_Hz,
                           verdict=design.get("verdict"), file=relative, sha256=digest)
         self._file_digests[relative] = digest
@@ -687,7 +687,7 @@ class SessionArchive:
         if path.exists():
             raise ArchiveError(f"{path} already exists; a finished test is never overwritten")
         write_loop_test_file(path, record)
-        relative, digest = str(path.relative_to(self.directory).as_posix()), atomic.file_sha256(path)
+        relative, digest = str(path.relative_to(self.directory).as_posix()), _sha256_of(path)
         self.record_event("control_test", block=record.block, test_index=record.index,
                           label=record.test.get("label"), status=record.status, stop=record.stop,
                           file=relative, sha256=digest)
