@@ -8,8 +8,9 @@ numpy loads; an explicit setting in the environment wins.
 import os
 import sys
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+from labstand.blas import one_thread_by_default  # light: imports no numpy
+
+one_thread_by_default()
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 if "numpy" in sys.modules:  # pragma: no cover - a plugin imported numpy first; the setting came too late
