@@ -16,6 +16,7 @@ from labstand.archive.pointfile import read_point_frf, read_point_summary
 from labstand.archive.session import HalfCreatedArchiveError, is_half_created
 from labstand.cli import main
 from labstand.errors import DataFormatError
+from labstand.filedigest import hash_archive_ahead
 from test_archive_records import make_plan, make_point
 from test_archive_session import create
 from test_run_cli import small_session
@@ -50,6 +51,18 @@ def test_flipped_bytes_are_named_and_the_point_is_skipped(tmp_path, caplog):
     assert "skipping damaged point 2 of T10p50N" in caplog.text
     with pytest.raises(DataFormatError, match="point_001.h5"):
         archive.point("T10p50N", 1)
+
+
+def test_a_point_damaged_after_it_was_hashed_ahead_is_still_found(tmp_path):
+    # the command line hashes an archive on threads while it imports: a later change to a file is a new file
+    root = archive_with_points(tmp_path / "s")
+    hash_archive_ahead(root)
+    assert SessionArchive.open(root).damaged_points() == []
+    bad = root / "blocks" / "T10p50N" / "point_002.h5"
+    flip_bytes(bad)
+    hash_archive_ahead(root)
+    damaged = SessionArchive.open(root).damaged_points()
+    assert [(d.point_index, d.path) for d in damaged] == [(2, bad)] and "damaged: its SHA-256" in damaged[0].reason
 
 
 def test_a_missing_status_attribute_is_a_data_format_error_everywhere(tmp_path):

@@ -9,7 +9,6 @@ so the rename itself survives a power cut. Temporary names start with ``.`` and 
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import logging
 import os
 import uuid
@@ -68,15 +67,6 @@ def write_atomic(final: Path, writer: Callable[[Path], None]) -> None:
             tmp.unlink()
         raise
     fsync_dir(final.parent)
-
-
-def file_sha256(path: Path) -> str:
-    """SHA-256 of a file's bytes, hex (read in 1 MiB chunks)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def write_bytes_atomic(final: Path, data: bytes) -> None:

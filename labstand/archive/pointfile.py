@@ -37,9 +37,10 @@ import h5py
 import numpy as np
 
 from labstand import __version__
-from labstand.archive.atomic import file_sha256, write_atomic
+from labstand.archive.atomic import write_atomic
 from labstand.archive.records import POINT_STATUSES, Attempt, BurstData, FrfData, PointRecord
 from labstand.errors import DataFormatError
+from labstand.filedigest import file_sha256
 
 POINT_FORMAT = "labstand-point/1"
 

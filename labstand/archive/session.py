@@ -15,7 +15,6 @@ kill -9 at any instant loses at most the point in progress. The journal tells th
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import json
 import logging
@@ -27,7 +26,7 @@ from typing import TYPE_CHECKING, Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
-from labstand import __version__
+from labstand import __version__, filedigest
 from labstand.archive import atomic
 from labstand.archive.atomic import ExclusiveLock, LockHeldError
 from labstand.archive.errors import ArchiveError, ArchiveLockedError
@@ -244,12 +243,6 @@ def _metadata_from_json(path: Path, data: Any) -> SessionMetadata:
         raise DataFormatError(f"{path}: malformed content: {type(exc).__name__}: {exc}") from exc
 
 
-#: SHA-256 of point files this process has already hashed, by (device, inode, size, mtime, ctime): a
-#: report, its fit and its LQR section each open the archive, and hashing a dry run's 141 MB costs
-#: ~0.5 s a time. Any write to the file changes its ctime (and mtime), so a changed file is hashed again.
-_HASHED_FILES: dict[tuple[int, int, int, int, int], str] = {}
-
-
 def _journalled_digests(events: Sequence[Mapping[str, Any]]) -> dict[tuple[str, int], str]:
     """The SHA-256 of each point file as the journal recorded it: ``point_done`` events, and ``resume``
     events for points whose own line a kill cut off."""
@@ -266,41 +259,11 @@ def _journalled_digests(events: Sequence[Mapping[str, Any]]) -> dict[tuple[str, 
     return digests
 
 
-def _stamp(path: Path) -> tuple[int, int, int, int, int]:
-    st = path.stat()
-    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns
-
-
-def _sha256_of(path: Path) -> str:
-    """The file's SHA-256, from this process's cache while the file is unchanged."""
-    stamp = _stamp(path)
-    digest = _HASHED_FILES.get(stamp)
-    if digest is None:
-        digest = _HASHED_FILES[stamp] = atomic.file_sha256(path)
-    return digest
-
-
-def _prefetch_sha256(paths: Sequence[Path]) -> None:
-    """Hash files into the cache on all cores (hashlib releases the GIL): a dry run's 141 MB take 0.55 s
-    on one core of this machine. Errors are left for the caller's own check to report."""
-    todo = [p for p in paths if p.is_file()]
-    if len(todo) < 2:
-        return
-    from concurrent.futures import ThreadPoolExecutor
-
-    def one(path: Path) -> None:
-        with contextlib.suppress(OSError):
-            _sha256_of(path)
-
-    with ThreadPoolExecutor(max_workers=min(len(todo), os.cpu_count() or 1, 4)) as pool:
-        list(pool.map(one, todo))
-
-
 def _check_sha256(path: Path, expected: str) -> None:
     """Raise DataFormatError unless the file's SHA-256 is ``expected`` (hashed once per process while the
     file is unchanged)."""
     try:
-        actual = _sha256_of(path)
+        actual = filedigest.sha256(path)
     except OSError as exc:
         raise DataFormatError(f"{path}: cannot be read ({exc.strerror or exc})") from exc
     if actual != expected:
@@ -314,6 +277,31 @@ def _journalled_file_digests(events: Sequence[Mapping[str, Any]]) -> dict[str, s
     return {str(e["file"]): e["sha256"] for e in events
             if e.get("kind") in ("control_design", "control_test") and isinstance(e.get("file"), str)
             and isinstance(e.get("sha256"), str)}
+
+
+def _point_paths_in(block_dir: Path) -> dict[int, Path]:
+    """{point index: path} of the finished point files in a block directory, by index (names only)."""
+    paths: dict[int, Path] = {}
+    if not block_dir.is_dir():
+        return paths
+    for path in block_dir.iterdir():
+        if atomic.is_tmp(path):
+            continue  # a writer's unfinished file: never a finished point
+        name = path.name
+        if name.startswith("point_") and name.endswith(".h5") and name[6:-3].isdigit():
+            paths[int(name[6:-3])] = path
+    return dict(sorted(paths.items()))
+
+
+def blocks_with_point_files(directory: str | os.PathLike[str]) -> list[str]:
+    """Names of the block directories of an archive that hold a finished point file, from the file
+    system alone (nothing opened or checked: :meth:`SessionArchive.open` does that); [] if none or
+    unreadable."""
+    directory = Path(directory)
+    try:
+        return [name for name in _block_dir_names(directory) if _point_paths_in(directory / BLOCKS_DIR / name)]
+    except OSError:
+        return []
 
 
 def _block_dir_names(directory: Path) -> list[str]:
@@ -515,7 +503,7 @@ class SessionArchive:
             archive._journal = Journal(archive.directory / EVENTS_FILE)
             journaled = {(str(e.get("block")), e.get("point_index")) for e in archive.events()
                          if e.get("kind") == "point_done" and isinstance(e.get("point_index"), int)}
-            unjournaled = {f"{block}/{index}": _sha256_of(path) for block in archive.blocks()
+            unjournaled = {f"{block}/{index}": filedigest.sha256(path) for block in archive.blocks()
                            for index, path in archive._point_paths(block).items() if (block, index) not in journaled}
             archive.record_event("resume", previous_status=previous,
                                  completed={b: len(archive.completed_points(b)) for b in archive.blocks()},
@@ -547,7 +535,8 @@ class SessionArchive:
                 raise DataFormatError(f"{self.directory / BLOCKS_DIR / name}: block not in the plan "
                                       f"({', '.join(self.plan.block_names)})")
             paths = self._point_paths(name)
-            _prefetch_sha256([p for i, p in paths.items() if (name, i) in self._digests and p not in self._summaries])
+            # hashed on threads while the summaries of the first files are read here
+            filedigest.hash_ahead(p for i, p in paths.items() if (name, i) in self._digests and p not in self._summaries)
             for index, path in paths.items():
                 self._summary(name, index, path)
 
@@ -625,7 +614,7 @@ class SessionArchive:
         if path.exists():
             raise ArchiveError(f"{path} already exists; a finished point is never overwritten")
         digest = write_point_file(path, record)
-        _HASHED_FILES[_stamp(path)] = digest   # a report opening the archive in this process need not hash it
+        filedigest.remember(path, digest)   # a report opening the archive in this process need not hash it
         self.record_event("point_done", block=record.block, point_index=record.point_index, x_m=record.x_m,
                           status=record.status, reason=record.reason, retries=record.retries,
                           min_coherence=record.min_coherence, tension_before_N=record.tension_before_N,
@@ -654,7 +643,7 @@ class SessionArchive:
         if path.exists():
             raise ArchiveError(f"{path} already exists; a block's controller is never overwritten")
         write_controller_file(path, block=block, tension_N=tension_N, fs_Hz=fs_Hz, arrays=arrays, design=design)
-        relative, digest = str(path.relative_to(self.directory).as_posix()), _sha256_of(path)
+        relative, digest = str(path.relative_to(self.directory).as_posix()), filedigest.sha256(path)
         self.record_event("control_design", block=block, tension_N=tension_N, fs_Hz=fs_Hz,
                           verdict=design.get("verdict"), file=relative, sha256=digest)
         self._file_digests[relative] = digest
@@ -687,7 +676,7 @@ class SessionArchive:
         if path.exists():
             raise ArchiveError(f"{path} already exists; a finished test is never overwritten")
         write_loop_test_file(path, record)
-        relative, digest = str(path.relative_to(self.directory).as_posix()), _sha256_of(path)
+        relative, digest = str(path.relative_to(self.directory).as_posix()), filedigest.sha256(path)
         self.record_event("control_test", block=record.block, test_index=record.index,
                           label=record.test.get("label"), status=record.status, stop=record.stop,
                           file=relative, sha256=digest)
@@ -811,17 +800,7 @@ class SessionArchive:
         return self.plan.block_names
 
     def _point_paths(self, block: str) -> dict[int, Path]:
-        block_dir = self.directory / BLOCKS_DIR / block
-        paths: dict[int, Path] = {}
-        if not block_dir.is_dir():
-            return paths
-        for path in block_dir.iterdir():
-            if atomic.is_tmp(path):
-                continue  # a writer's unfinished file: never a finished point
-            name = path.name
-            if name.startswith("point_") and name.endswith(".h5") and name[6:-3].isdigit():
-                paths[int(name[6:-3])] = path
-        return dict(sorted(paths.items()))
+        return _point_paths_in(self.directory / BLOCKS_DIR / block)
 
     def _check_block(self, block: str) -> None:
         if block not in self.plan.block_names:

@@ -9,6 +9,7 @@ import sys
 from labstand.cli.common import (add_band_option, add_command, check_band, checked_path, emit_json, finite_float,
                                  nonnegative_int, positive_int)
 from labstand.errors import ConfigError
+from labstand.filedigest import hash_archive_ahead
 
 FREQUENCY_TABLE_PAPER = "paper"
 
@@ -161,6 +162,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         raise ConfigError("--air-density applies to a frequency-table fit; an FRF fit starts from the "
                           "nominal design (air 1.2 kg/m^3)", key="--air-density", value=args.air_density,
                           allowed="--frequencies FILE.csv|paper")
+    hash_archive_ahead(args.archive)  # beside the imports below, on the other core
     from labstand.fit.archive_fit import fit_archive
     from labstand.fit.update import DEFAULT_BAND_HZ, DEFAULT_ELEMENTS, DEFAULT_FREE
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from labstand.cli.common import add_band_option, add_command, check_band, checked_path, emit_json, positive_int
+from labstand.filedigest import hash_archive_ahead
 
 SOURCE_HELP = ("a labstand session archive (a folder with session.json), a .uff/.unv file of FRFs (58 type 4) or time histories, a .csv of FRFs or of "
                "time records, a .npz from `labstand reprocess --out`, or .npy time records")
@@ -67,6 +68,7 @@ def parse_x_mm(text: str | None) -> list[float] | None:
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
+    hash_archive_ahead(args.source)  # beside the imports below, on the other core
     from labstand.fit.identify import identify_source
 
     checked_path(args.source, key="SOURCE", what=SOURCE_HELP)

@@ -11,6 +11,7 @@ from pathlib import Path
 from labstand.cli.common import add_band_option, add_command, check_band, checked_path, emit_json
 from labstand.cli.identify import add_source_options
 from labstand.errors import ConfigError
+from labstand.filedigest import hash_archive_ahead
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    hash_archive_ahead(args.archive)  # beside the imports below, on the other core
     from labstand.cli.identify import SOURCE_HELP, parse_x_mm, time_options
     from labstand.io.frf_source import source_kind
     from labstand.report import build_report, build_source_report  # numpy, h5py, scipy only when the command runs
