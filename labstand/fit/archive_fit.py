@@ -34,6 +34,7 @@ import math
 import os
 import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -129,14 +130,19 @@ def _window(details: Mapping[str, Any]) -> str:
 
 
 def _burst_spectra(archive: SessionArchive, block: str, frf_set: FrfSet, estimator: str, window: str,
-                   kept: np.ndarray) -> BurstSpectra | None:
-    """Per-burst spectra of the kept points, if their archived FRFs are the plain H1/H2 of the raw bursts."""
+                   kept: np.ndarray, band_Hz: tuple[float, float]) -> BurstSpectra | None:
+    """Per-burst spectra of the kept points in the fit band, if their archived FRFs are the plain
+    H1/H2 of the raw bursts."""
     from labstand.signals.frf import record_spectra  # only the bootstrap over bursts needs the FFTs
     from labstand.signals.periodic import kept_periods
 
     reference = str(frf_set.metadata.get("reference"))
     indices = [int(i) for i, k in zip(frf_set.metadata["point_indices"], kept) if k]
-    archived_rows = frf_set.H[kept, 0]
+    band = (frf_set.f_Hz >= band_Hz[0]) & (frf_set.f_Hz <= band_Hz[1])
+    line_index = np.flatnonzero(band)
+    if line_index.size == 0:
+        return None
+    archived_rows = frf_set.H[kept, 0][:, line_index]
     rows = []
     for (bursts, quality), index, archived in zip(archive.selected_bursts(block, indices), indices, archived_rows):
         if bursts is None:
@@ -155,8 +161,8 @@ def _burst_spectra(archive: SessionArchive, block: str, frf_set: FrfSet, estimat
             velocity = kept_periods(velocity, N, first, count).reshape(-1, N)
         if drive.shape[0] < 2:
             return None
-        spec = record_spectra(drive, velocity, bursts.fs_Hz, window=window)
-        if spec.f_Hz.shape != frf_set.f_Hz.shape or not np.allclose(spec.f_Hz, frf_set.f_Hz):
+        spec = record_spectra(drive, velocity, bursts.fs_Hz, window=window, band_Hz=band_Hz)
+        if spec.f_Hz.shape != line_index.shape or not np.allclose(spec.f_Hz, frf_set.f_Hz[line_index]):
             return None
         S_fx, S_xx = spec.S_fx[:, 0], spec.S_xx[:, 0]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -173,7 +179,7 @@ def _burst_spectra(archive: SessionArchive, block: str, frf_set: FrfSet, estimat
     S_den = np.zeros((len(rows), n_max, n_f), float if estimator == "H1" else complex)
     for i, (fx, den, n) in enumerate(rows):
         S_num[i, :n], S_den[i, :n] = (fx, den) if estimator == "H1" else (den, fx.conj())
-    return BurstSpectra(S_fx=S_num, S_ff=S_den, n_bursts=np.array([r[2] for r in rows]))
+    return BurstSpectra(S_fx=S_num, S_ff=S_den, n_bursts=np.array([r[2] for r in rows]), line_index=line_index)
 
 
 def _ranges(numbers: Sequence[int]) -> str:
@@ -252,16 +258,27 @@ def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
     except ArchiveError as exc:
         raise DataFormatError(f"{directory}: block {block} has no point with a usable FRF ({exc})") from None
     spectra = None
+    future: Future | None = None
     if resample_bursts and kwargs.get("bootstrap", 1):
         numbers = _point_numbers(frf_set)
         kept = ~np.isin(numbers, [int(v) for v in exclude_points if not isinstance(v, bool) and float(v).is_integer()])
         if kept.sum() >= 3:
-            spectra = _burst_spectra(archive, block, frf_set, estimator, _window(archive.plan.details), kept)
-    # undecorated: its stages tick this function's bar
-    fit = fit_frf_set.__wrapped__(frf_set, free=free, band_Hz=band_Hz,  # type: ignore[attr-defined]
-                                  tension_prior=tension_prior, design=design, n_averages=n_averages,
-                                  tension_model=tension_model, exclude_points=exclude_points,
-                                  burst_spectra=spectra, **kwargs)
+            # read and transformed on a thread while the fit runs here (h5py and numpy's FFT leave the GIL
+            # for much of it); the bootstrap at the end of the fit waits for them
+            pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="labstand-bursts")
+            future = pool.submit(_burst_spectra, archive, block, frf_set, estimator, _window(archive.plan.details),
+                                 kept, band_Hz)
+            pool.shutdown(wait=False)
+            spectra = future.result
+    try:
+        # undecorated: its stages tick this function's bar
+        fit = fit_frf_set.__wrapped__(frf_set, free=free, band_Hz=band_Hz,  # type: ignore[attr-defined]
+                                      tension_prior=tension_prior, design=design, n_averages=n_averages,
+                                      tension_model=tension_model, exclude_points=exclude_points,
+                                      burst_spectra=spectra, **kwargs)
+    finally:
+        if future is not None:
+            wait([future])  # a fit without a bootstrap never asked: the thread is done with the archive here
     # a damaged point file was left out of the block's FRFs with a warning: the result lists it
     skipped = tuple(d.as_dict() for d in archive.damaged_points() if d.block == block)
     return replace(fit, directory=str(directory), skipped_points=skipped, elapsed_s=time.perf_counter() - t0)

@@ -34,7 +34,7 @@ Notation: residual rows come in (point, line) cells, two real rows (log-magnitud
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -164,7 +164,7 @@ def covariances(cells: CellResidual, s2: float, prior_normal: np.ndarray | None 
 
 def bootstrap(cells: CellResidual, *, extra_cov: np.ndarray,
               prior: tuple[np.ndarray, np.ndarray] | None = None,
-              burst_residuals: Callable[[np.random.Generator, int], np.ndarray] | None = None,
+              burst_residuals: Callable[[np.random.Generator, int], Iterable[np.ndarray]] | None = None,
               n_replicates: int = DEFAULT_REPLICATES, seed: int = 0) -> np.ndarray:
     """One-step bootstrap replicates of the search-vector change (see the module docstring).
 
@@ -173,8 +173,8 @@ def bootstrap(cells: CellResidual, *, extra_cov: np.ndarray,
     cells : the weighted residual and Jacobian at the fitted parameters
     extra_cov : (n_par, n_par) covariance of the Gaussian term added to every replicate
     prior : (J_p^T J_p, J_p^T r_p) of prior residuals (a load-cell prior), kept in every replicate
-    burst_residuals : ``(rng, n) -> r`` giving n residuals, shape (n, *cells.r.shape), of FRFs
-        recomputed from resampled bursts; None keeps the measured FRFs
+    burst_residuals : ``(rng, n) -> chunks`` giving n residuals of FRFs recomputed from resampled
+        bursts, in chunks of shape (m, *cells.r.shape) in replicate order; None keeps the measured FRFs
     n_replicates, seed : replicates and the seed of their random generator
 
     Returns
@@ -191,8 +191,9 @@ def bootstrap(cells: CellResidual, *, extra_cov: np.ndarray,
         b = np.matmul(cells.r.reshape(n_points, 1, -1), Jf)[:, 0]            # (point, par)
         rhs = counts @ b + prior_b
     else:
-        r = burst_residuals(rng, n_replicates).reshape(n_replicates, n_points, -1)
-        b = np.matmul(r.transpose(1, 0, 2), Jf)                               # (point, replicate, par)
+        # (point, replicate, par), chunk by chunk: the residuals of all replicates at once would not fit in cache
+        b = np.concatenate([np.matmul(r.reshape(r.shape[0], n_points, -1).transpose(1, 0, 2), Jf)
+                            for r in burst_residuals(rng, n_replicates)], axis=1)
         rhs = np.einsum("ki,ikp->kp", counts, b) + prior_b
     A = (counts @ per_point_A.reshape(n_points, -1)).reshape(n_replicates, n_par, n_par) + prior_A
     # a tiny ridge keeps a replicate that drew none of the points informing one parameter solvable

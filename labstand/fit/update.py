@@ -52,7 +52,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -313,39 +313,77 @@ class UpdateResult:
 
 @dataclass(frozen=True)
 class BurstSpectra:
-    """Per-burst spectra of each point at the FRF's lines, for the bootstrap over bursts.
+    """Per-burst spectra of each point at some of the FRF's lines, for the bootstrap over bursts.
 
     ``S_fx`` (n_points, n_bursts, n_f) complex cross spectra drive -> response and ``S_ff``
     (n_points, n_bursts, n_f) drive auto spectra, in the same row order as the FRFs; then
     ``H1 = sum_b S_fx / sum_b S_ff`` (with any common scale). A point with fewer bursts has its
-    missing ones as zeros and ``n_bursts`` gives its count.
+    missing ones as zeros and ``n_bursts`` gives its count. ``line_index`` (n_f,) says which lines of
+    the FRF's axis the columns are (None: all of them, in order).
     """
 
     S_fx: np.ndarray
     S_ff: np.ndarray
     n_bursts: np.ndarray
+    line_index: np.ndarray | None = None
 
     def at_lines(self, lines: np.ndarray) -> "BurstSpectra":
-        """The same spectra at some lines only (what the bootstrap resamples)."""
-        return BurstSpectra(S_fx=self.S_fx[:, :, lines], S_ff=self.S_ff[:, :, lines], n_bursts=self.n_bursts)
+        """The same spectra at some lines of the FRF's axis only (what the bootstrap resamples)."""
+        lines = np.asarray(lines, dtype=int)
+        columns = lines
+        if self.line_index is not None:
+            columns = np.searchsorted(self.line_index, lines)
+            if np.any(columns >= self.line_index.size) or np.any(self.line_index[np.minimum(
+                    columns, self.line_index.size - 1)] != lines):
+                raise ValueError("the burst spectra do not hold every line asked for")
+        return BurstSpectra(S_fx=self.S_fx[:, :, columns], S_ff=self.S_ff[:, :, columns], n_bursts=self.n_bursts,
+                            line_index=lines)
 
-    def resampled_log_H(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """log|H| and arg H (each (n, n_points, n_f)) of n resamples: bursts drawn with replacement
-        within each point. With a real denominator (H1) no complex arithmetic is needed."""
+    def resample_counts(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """(n_points, n, n_bursts) how often each burst is drawn in n resamples, with replacement
+        within each point."""
         n_points, n_max = self.S_fx.shape[:2]
         counts = np.zeros((n_points, n, n_max))
         for i, nb in enumerate(self.n_bursts):
             counts[i, :, :nb] = rng.multinomial(int(nb), np.full(int(nb), 1.0 / nb), size=n)
-        a = np.matmul(counts, self.S_fx.real)
-        b = np.matmul(counts, self.S_fx.imag)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            if np.iscomplexobj(self.S_ff):
-                H = (a + 1j * b) / (np.matmul(counts, self.S_ff.real) + 1j * np.matmul(counts, self.S_ff.imag))
-                log_abs, arg = np.log(np.abs(H)), np.angle(H)
+        return counts
+
+    def log_ratios(self, counts: np.ndarray, log_model: np.ndarray, weights: np.ndarray,
+                   chunk: int = 25) -> Iterator[np.ndarray]:
+        """Weighted ``log(H_model / H_resampled)`` of the resamples ``counts`` (see
+        :meth:`resample_counts`), in chunks of ``chunk`` resamples: arrays (m, n_points, n_f, 2) of
+        (log-magnitude, phase wrapped to +-pi), 0 where a resample has no value.
+
+        ``log_model`` (n_points, n_f) complex, ``weights`` (n_points, n_f). The resampled H is turned
+        by the model's phase before its angle is taken, so the angle is the wrapped phase difference
+        itself; chunks keep the work in cache.
+        """
+        n_f = self.S_fx.shape[2]
+        complex_den = np.iscomplexobj(self.S_ff)
+        # one matmul for every sum of a chunk: numerator (re, im), then the denominator (re[, im])
+        parts = np.concatenate([self.S_fx.real, self.S_fx.imag] +
+                               ([self.S_ff.real, self.S_ff.imag] if complex_den else [self.S_ff]), axis=-1)
+        cos, sin = np.cos(log_model.imag)[:, None], np.sin(log_model.imag)[:, None]
+        log_abs_model, w = log_model.real[:, None], weights[:, None]
+        for start in range(0, counts.shape[1], chunk):
+            c = counts[:, start:start + chunk]
+            sums = np.matmul(c, parts)
+            a, b = sums[..., :n_f], sums[..., n_f:2 * n_f]
+            if complex_den:
+                # H = A / B = A conj(B) / |B|^2: a real positive divisor again
+                br, bi = sums[..., 2 * n_f:3 * n_f], sums[..., 3 * n_f:]
+                a, b, den = a * br + b * bi, b * br - a * bi, br * br + bi * bi
             else:
-                log_abs = 0.5 * np.log(a * a + b * b) - np.log(np.matmul(counts, self.S_ff))
-                arg = np.arctan2(b, a)
-        return log_abs.transpose(1, 0, 2), arg.transpose(1, 0, 2)
+                den = sums[..., 2 * n_f:]
+            real, imag = a * cos + b * sin, b * cos - a * sin          # H_resampled exp(-i arg H_model) x den
+            out = np.empty(c.shape[:2] + (n_f, 2))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                magnitude = 0.5 * np.log(real * real + imag * imag)
+                magnitude -= np.log(den)
+                np.multiply(w, log_abs_model - magnitude, out=out[..., 0])
+                np.multiply(w, -np.arctan2(imag, real), out=out[..., 1])
+            np.nan_to_num(out, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+            yield out.transpose(1, 0, 2, 3)
 
 
 def _fit_lines(f: np.ndarray, band: np.ndarray, ident: ModalIdentification, max_lines: int) -> np.ndarray:
@@ -435,7 +473,8 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
              exclude_points: Sequence[int] = (), point_numbers: Sequence[int] | None = None,
              loss: str = DEFAULT_LOSS, loss_scale: float = DEFAULT_LOSS_SCALE, identifiability: bool = True,
              jacobian: str = "analytic", bootstrap: int = unc.DEFAULT_REPLICATES,
-             burst_spectra: BurstSpectra | None = None, seed: int = 0, chain_response: bool = True) -> UpdateResult:
+             burst_spectra: BurstSpectra | Callable[[], BurstSpectra | None] | None = None, seed: int = 0,
+             chain_response: bool = True) -> UpdateResult:
     """Update the FE model's free parameters until its FRFs match the measured ones.
 
     Parameters
@@ -471,7 +510,9 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     identifiability : hold parameters the data cannot determine at their prior
     jacobian : 'analytic' (sensitivities) or 'fd' (finite differences, for comparison)
     bootstrap : replicates of the bootstrap interval (0: none)
-    burst_spectra : per-burst spectra of the kept rows, to resample bursts in the bootstrap
+    burst_spectra : per-burst spectra of the kept rows, to resample bursts in the bootstrap; or a
+        function giving them (or None), called when the bootstrap starts (they may be computed on
+        another thread meanwhile)
     seed : seed of the bootstrap's random generator
     chain_response : also fit the measurement chain's smooth response common to every point: a
         log-gain change ``a (f / f_top)^2`` and a delay (see the module docstring); False: the chain is
@@ -805,17 +846,15 @@ def fit_frfs(f_Hz, x_m, H, *, coherence=None, design: StripDesign | None = None,
     if bootstrap and n_par:
         model_H = model_at(th_full, False).H
 
+        if callable(burst_spectra):
+            burst_spectra = burst_spectra()
         at_lines = burst_spectra.at_lines(lines) if burst_spectra is not None else None
         # -H1 when the FRFs were flipped; the chain's response on the model's side, as in the residual
         log_model = np.log(model_H) + chain_log(th_full) - (1j * np.pi if flipped else 0.0)
         sw = np.sqrt(point_w)[:, None] * W
 
-        def burst_residuals(rng: np.random.Generator, n: int) -> np.ndarray:
-            log_abs, arg = at_lines.resampled_log_H(rng, n)
-            with np.errstate(invalid="ignore"):
-                out = np.stack([sw * (log_model.real - log_abs),
-                                sw * ((log_model.imag - arg + np.pi) % (2 * np.pi) - np.pi)], axis=-1)
-            return np.nan_to_num(out, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+        def burst_residuals(rng: np.random.Generator, n: int) -> Iterator[np.ndarray]:
+            return at_lines.log_ratios(at_lines.resample_counts(rng, n), log_model, sw)
 
         replicates = th_full[active] + unc.bootstrap(
             cells, extra_cov=cov_mf - cov_cl, prior=prior, n_replicates=int(bootstrap), seed=seed,

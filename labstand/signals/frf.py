@@ -231,10 +231,12 @@ class RecordSpectra:
 
 
 def record_spectra(drive: np.ndarray, response: np.ndarray, fs_Hz: float, *,
-                   window: WindowSpec | str = "rectangular", detrend: Detrend = "constant") -> RecordSpectra:
+                   window: WindowSpec | str = "rectangular", detrend: Detrend = "constant",
+                   band_Hz: tuple[float, float] | None = None) -> RecordSpectra:
     """Per-record spectral sums with one segment per record, as :func:`estimate_frf` forms them.
 
-    Parameters are those of :func:`estimate_frf` (no Welch segmenting: bursts are records).
+    Parameters are those of :func:`estimate_frf` (no Welch segmenting: bursts are records);
+    ``band_Hz`` (lo, hi) keeps only the lines with lo <= f <= hi (``f_Hz`` says which).
     """
     if not (math.isfinite(fs_Hz) and fs_Hz > 0.0):
         raise ConfigError("sample rate must be positive", key="fs_Hz", value=fs_Hz, allowed="> 0 Hz")
@@ -244,7 +246,11 @@ def record_spectra(drive: np.ndarray, response: np.ndarray, fs_Hz: float, *,
     w_drive, w_resp = spec.arrays(n)
     F = _spectra(f, w_drive, n, n, n, detrend, light=True)[:, 0]            # (R, K)
     X = _spectra(x, w_resp, n, n, n, detrend, light=True)[:, :, 0]          # (R, C, K)
-    return RecordSpectra(f_Hz=np.fft.rfftfreq(n, 1.0 / fs_Hz), S_ff=F.real ** 2 + F.imag ** 2,
+    f_Hz = np.fft.rfftfreq(n, 1.0 / fs_Hz)
+    if band_Hz is not None:
+        keep = slice(int(np.searchsorted(f_Hz, band_Hz[0], "left")), int(np.searchsorted(f_Hz, band_Hz[1], "right")))
+        f_Hz, F, X = f_Hz[keep], F[:, keep], X[..., keep]
+    return RecordSpectra(f_Hz=f_Hz, S_ff=F.real ** 2 + F.imag ** 2,
                          S_xx=X.real ** 2 + X.imag ** 2, S_fx=F.conj()[:, None, :] * X)
 
 
