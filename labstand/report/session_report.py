@@ -28,7 +28,7 @@ import numpy as np
 from labstand import progress
 from labstand.archive import ArchiveError, FrfMatrix, SessionArchive
 from labstand.archive.frames import gate_metric, gate_threshold
-from labstand.archive.session import stack_frfs
+from labstand.archive.session import blocks_with_point_files, stack_frfs
 from labstand.errors import DataFormatError
 from labstand.model import StripModel
 from labstand.model.paper import paper_frequencies
@@ -524,15 +524,27 @@ def build_report(archive_dir: str | os.PathLike[str], out_dir: str | os.PathLike
     DataFormatError
         If ``archive_dir`` is not a readable archive.
     """
-    archive = SessionArchive.open(archive_dir)
-    out = Path(out_dir) if out_dir is not None else Path(archive_dir) / "report"
+    with Renderer(workers) as renderer:
+        # the fits are the longest jobs: they start before this process even opens the archive, so that a
+        # worker's imports and fit run beside the reading here (a fit checks the archive itself)
+        early_fits = {b: renderer.submit(optional.fit_block, Path(archive_dir), b)
+                      for b in blocks_with_point_files(archive_dir)} if fit_model else {}
+        archive = SessionArchive.open(archive_dir)
+        return _write_report(archive, early_fits, renderer, out_dir=out_dir, point_x_m=point_x_m,
+                             estimator=estimator, n_elements=n_elements, f_max_Hz=f_max_Hz)
+
+
+def _write_report(archive: SessionArchive, early_fits: dict[str, Future], renderer: Renderer, *,
+                  out_dir: str | os.PathLike[str] | None, point_x_m: float | None, estimator: str, n_elements: int,
+                  f_max_Hz: float | None) -> Path:
+    out = Path(out_dir) if out_dir is not None else archive.directory / "report"
     out.mkdir(parents=True, exist_ok=True)
-    page = Page(title=f"labstand session report: {Path(archive_dir).resolve().name}")
+    page = Page(title=f"labstand session report: {archive.directory.resolve().name}")
     blocks = list(archive.blocks())
     closed_loop = is_closed_loop(archive)
     # one step per block section, one per block's fit and model comparison, one for the figures
     steps = 1 if closed_loop else 2 * len(blocks) + 1
-    with progress.bar(total=steps, desc="report", unit="part") as meter, Renderer(workers) as renderer:
+    with progress.bar(total=steps, desc="report", unit="part") as meter:
         if closed_loop:
             # a closed-loop session measures no scan points: its own section instead of the scan's
             meter.set_postfix_str("closed loop")
@@ -541,9 +553,8 @@ def build_report(archive_dir: str | os.PathLike[str], out_dir: str | os.PathLike
             path = page.write(out / REPORT_FILE)
             meter.update()
             return path
-        # the slow jobs first, so that the workers run them while this process draws up the rest
-        fits = {b: renderer.submit(optional.fit_block, archive.directory, b) if fit_model and
-                archive.point_summaries(b) else None for b in blocks}
+        fits = {b: early_fits.get(b) if archive.point_summaries(b) else None for b in blocks}
+        # the other slow job next, so that the workers run it while this process draws up the rest
         control = renderer.submit(control_fragment, archive.directory, n_elements)
         _header(page, archive)
         deferred = []
