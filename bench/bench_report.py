@@ -8,7 +8,9 @@ Prints, best of ``--repeat`` each:
   included, with the default 2 worker processes and with ``--workers 0`` (everything in one process);
 - the report phase of ``labstand run sessions/dry_run.toml``: the run's wall time minus that of the same
   run with ``--no-report`` (same seed, so the same scan), interleaved. This is what the dry run's user
-  waits for after the scan (imports done, the point files hashed while they were written);
+  waits for after the scan (imports done, the point files hashed while they were written); and the
+  ``report_s`` the run's ``--json`` gives (its clock around the report alone: the difference of two runs
+  also carries the scans' own spread);
 - what the figures cost: the twelve SVG figures of the page, and the first of them (twenty FRFs)
   drawn by matplotlib on the Agg canvas as PNG, the way the report drew them before;
 - peak picking on one dry-run FRF: ``labstand.signals.peaks.find_peaks`` against
@@ -18,6 +20,7 @@ Prints, best of ``--repeat`` each:
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 import tempfile
@@ -41,15 +44,16 @@ def timed(args: list[str], repeat: int) -> float:
     return best
 
 
-def report_phase_of_run(tmp: Path, repeat: int) -> tuple[float, float]:
-    """(best wall of ``labstand run`` with its report, best without), interleaved runs."""
-    with_report, without = float("inf"), float("inf")
+def report_phase_of_run(tmp: Path, repeat: int) -> tuple[float, float, float]:
+    """(best wall of ``labstand run`` with its report, best without, best ``report_s`` the run itself
+    measured around its report), interleaved runs."""
+    with_report, without, inside = float("inf"), float("inf"), float("inf")
     for k in range(repeat):
         for flag in ([], ["--no-report"]):
             out = tmp / f"run{k}{'n' if flag else 'r'}"
             t0 = time.perf_counter()
             done = subprocess.run([sys.executable, "-m", "labstand.cli", "run", str(SESSION), "--out", str(out),
-                                   "--quiet", *flag], cwd=ROOT, capture_output=True, text=True)
+                                   "--quiet", "--json", *flag], cwd=ROOT, capture_output=True, text=True)
             wall = time.perf_counter() - t0
             if done.returncode != 0:
                 raise SystemExit(done.stderr)
@@ -57,7 +61,8 @@ def report_phase_of_run(tmp: Path, repeat: int) -> tuple[float, float]:
                 without = min(without, wall)
             else:
                 with_report = min(with_report, wall)
-    return with_report, without
+                inside = min(inside, float(json.loads(done.stdout)["report_s"]))
+    return with_report, without, inside
 
 
 def figure_costs(archive: Path) -> None:
@@ -124,13 +129,14 @@ def main() -> int:
             parallel = min(parallel, timed(["report", str(archive), "--out", str(out)], 1))
             serial = min(serial, timed(["report", str(archive), "--out", str(out), "--workers", "0"], 1))
         size = (out / "index.html").stat().st_size
-        with_report, without = report_phase_of_run(Path(tmp), args.repeat)
+        with_report, without, inside = report_phase_of_run(Path(tmp), args.repeat)
         print(f"labstand report of the dry run (subprocess: start-up, imports, SHA-256 check), best of {args.repeat}:")
         print(f"  2 worker processes (default): {parallel:.2f} s")
         print(f"  --workers 0 (one process)   : {serial:.2f} s   ratio {serial / parallel:.2f}")
         print(f"  one self-contained page: {size / 1e6:.2f} MB, figures inline (SVG)")
         print(f"the report phase of labstand run sessions/dry_run.toml: {with_report:.2f} s with the report - "
-              f"{without:.2f} s without = {with_report - without:.2f} s (target <= 2 s)")
+              f"{without:.2f} s without = {with_report - without:.2f} s (target <= 2 s); the run's own report_s "
+              f"{inside:.2f} s (the difference also carries the scans' own spread, +-0.3 s here)")
         figure_costs(archive)
     return 0
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -146,6 +147,7 @@ def run_command(args: argparse.Namespace) -> int:
                 print(f"labstand run: error: {one_line(exc)}", file=sys.stderr)
                 return 1
         raise
+    report_started = time.perf_counter()
     try:
         report = None if args.no_report else _build_report(result.archive)
     except KeyboardInterrupt:
@@ -159,6 +161,7 @@ def run_command(args: argparse.Namespace) -> int:
     if args.json:
         out = result.as_json()
         out["report"] = None if report is None else str(report)
+        out["report_s"] = None if args.no_report else round(time.perf_counter() - report_started, 3)
         out["error"] = None
         out["live"] = None if live_page is None else str(live_page)
         emit_json(args, out)
@@ -234,6 +237,7 @@ def _emit_interrupted(args: argparse.Namespace, exc: BaseException, live_page: P
 
     out = stopped_result(directory).as_json()
     out["report"] = None
+    out["report_s"] = None
     out["live"] = None if live_page is None else str(live_page)
     out["error"] = error_document(exc, command="run")["error"]
     emit_json(args, out)

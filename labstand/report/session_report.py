@@ -216,6 +216,14 @@ def _finish_block(archive: SessionArchive, deferred: _Deferred, renderer: Render
     """The parts of a block's section that need its fit: fit table, measurement vs model, modal table."""
     page = Page(title="")
     d = deferred
+    scale = modal_view.drive_scale(d.reference, archive.metadata.rig_config)
+    # the nominal model's curves first: they need no fit, and the fit may still be running in a worker
+    nominal = []
+    for tag, wanted in d.picks:
+        i = _pick_point(d.matrix, wanted)
+        x = float(d.matrix.x_m[i])
+        nominal.append((tag, wanted, i, x, scale.factor * _model_curve(
+            d.model, x, d.matrix.f_Hz, d.band_top_Hz, drive=scale.drive, amplifier_gain=scale.amplifier_gain)))
     fitted = None
     if d.fit is not None:
         fit, why = d.fit.result()
@@ -223,12 +231,7 @@ def _finish_block(archive: SessionArchive, deferred: _Deferred, renderer: Render
             page.note(f"No updated model for {d.block}: {why}. The comparison below uses the nominal FE model.")
         else:
             fitted = _show_fit(page, d.block, fit, d.matrix.f_Hz, n_elements)
-    scale = modal_view.drive_scale(d.reference, archive.metadata.rig_config)
-    for tag, wanted in d.picks:
-        i = _pick_point(d.matrix, wanted)
-        x = float(d.matrix.x_m[i])
-        H_model = scale.factor * _model_curve(d.model, x, d.matrix.f_Hz, d.band_top_Hz, drive=scale.drive,
-                                              amplifier_gain=scale.amplifier_gain)
+    for tag, wanted, i, x, H_model in nominal:
         curves = [(f"nominal FE model at T = {d.tension_N:.2f} N", H_model)]
         if fitted is not None:
             curves.append(("updated FE model (labstand.fit)", fitted[1](x, d.band_top_Hz)))
@@ -373,13 +376,24 @@ def sweep_figure(measured: Sequence[tuple[float, int, float]], t_lo_N: float, t_
     return plots.frequency_vs_tension(measured, grid, curve, paper, "Natural frequencies [Hz] against tension [N]")
 
 
-def _sweep_section(page: Page, results: Sequence[BlockModes], session_config: dict, renderer: Renderer) -> None:
-    page.heading("Natural frequencies over the tension sweep (Table 2)")
+def _submit_sweep_figure(results: Sequence[BlockModes], session_config: dict, renderer: Renderer) -> Future | None:
+    """The tension-sweep figure: measured frequencies and tensions need no fit, so it is drawn while the fits run."""
     if not results:
+        return None
+    paper = paper_frequencies()
+    measured = [(r.tension_N, k + 1, float(f)) for r in results for k, f in enumerate(r.measured_f_Hz)]
+    tensions = [r.tension_N for r in results] + [p.tension_N for p in paper]
+    return renderer.figure(sweep_figure, measured, min(tensions) - 0.5, max(tensions) + 0.5, session_config,
+                           [(p.tension_N, p.mode, p.experiment_Hz) for p in paper])
+
+
+def _sweep_section(page: Page, results: Sequence[BlockModes], figure: Future | None) -> None:
+    page.heading("Natural frequencies over the tension sweep (Table 2)")
+    if not results or figure is None:
         page.note("No block gave natural frequencies, so there is no tension-sweep table.")
         return
     paper = paper_frequencies()
-    rows, measured = [], []
+    rows = []
     for r in results:
         for k in range(r.measured_f_Hz.size):
             fe = float(r.fe_f_Hz[k])
@@ -390,18 +404,14 @@ def _sweep_section(page: Page, results: Sequence[BlockModes], session_config: di
                          f"{100 * (f - fe) / f:+.1f}", fitted, f"{r.mac_diagonal[k]:.3f}",
                          f"{ref[0].experiment_Hz:g}" if ref else "—",
                          f"{ref[0].paper_model_Hz:g}" if ref and ref[0].paper_model_Hz else "—"))
-            measured.append((r.tension_N, k + 1, f))
     page.table(Table(headers=("block", "tension [N]", "mode", "measured [Hz]", "FE [Hz]",
                               "(meas − FE)/meas [%]", "updated model [Hz]", "MAC", "paper experiment [Hz]", "paper model [Hz]"),
                      rows=tuple(rows)))
     page.paragraph("Tension is the mean load-cell reading of the block; the paper's columns are filled where it "
                    "reports a tension within 0.2 N. Error sign as in the paper (negative = model high).")
-    tensions = [r.tension_N for r in results] + [p.tension_N for p in paper]
-    page.figure("tension_sweep.svg", renderer.figure(
-        sweep_figure, measured, min(tensions) - 0.5, max(tensions) + 0.5, session_config,
-        [(p.tension_N, p.mode, p.experiment_Hz) for p in paper]),
-        "First three natural frequencies against tension: this session, the paper's Table 2 experiment and this "
-        "FE model.")
+    page.figure("tension_sweep.svg", figure,
+                "First three natural frequencies against tension: this session, the paper's Table 2 experiment and "
+                "this FE model.")
 
 
 def _parse_time(text: Any) -> _dt.datetime | None:
@@ -570,6 +580,8 @@ def _write_report(archive: SessionArchive, early_fits: dict[str, Future], render
         _tension_section(page, archive, renderer)
         _status_section(page, archive, renderer)
         page.fragment(control)
+        sweep_figure_job = _submit_sweep_figure([d.modes for d in deferred if d.modes is not None],
+                                                archive.metadata.session_config, renderer)
         results = []
         for d in deferred:
             meter.set_postfix_str(f"{d.block}: fit and model" if d.fit is not None else f"{d.block}: model")
@@ -579,7 +591,7 @@ def _write_report(archive: SessionArchive, early_fits: dict[str, Future], render
             meter.update()
         meter.update(len(blocks) - len(deferred))  # blocks without points have nothing to finish
         sweep = Page(title="")
-        _sweep_section(sweep, results, archive.metadata.session_config, renderer)
+        _sweep_section(sweep, results, sweep_figure_job)
         sweep_slot.set_result(fragment_of(sweep))
         meter.set_postfix_str("figures")
         path = page.write(out / REPORT_FILE)
