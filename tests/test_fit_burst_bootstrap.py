@@ -32,7 +32,8 @@ def _direct(spectra: BurstSpectra, counts: np.ndarray, log_model: np.ndarray, we
 
 @pytest.mark.parametrize("complex_denominator", [False, True])
 @pytest.mark.parametrize("chunk", [1, 7, 500])
-def test_resampled_log_ratios_are_the_direct_ones_in_any_chunking(complex_denominator, chunk):
+@pytest.mark.parametrize("threads", [1, 2])
+def test_resampled_log_ratios_are_the_direct_ones_in_any_chunking(complex_denominator, chunk, threads):
     rng = np.random.default_rng(4)
     spectra = _spectra(rng, complex_denominator)
     n = 23
@@ -44,7 +45,7 @@ def test_resampled_log_ratios_are_the_direct_ones_in_any_chunking(complex_denomi
     log_model = rng.standard_normal((4, 9)) + 1j * rng.uniform(-np.pi, np.pi, (4, 9))
     log_model[0, :3] = np.log(np.abs(spectra.S_fx[0].sum(0) / spectra.S_ff[0].sum(0)))[:3] + 1j * (np.pi - 1e-3)
     weights = rng.random((4, 9)) + 0.1
-    chunks = list(spectra.log_ratios(counts, log_model, weights, chunk=chunk))
+    chunks = list(spectra.log_ratios(counts, log_model, weights, chunk=chunk, threads=threads))
     assert len(chunks) == -(-n // chunk)
     got = np.concatenate(chunks, axis=0)
     assert got.shape == (n, 4, 9, 2)

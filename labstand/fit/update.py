@@ -51,8 +51,10 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -349,15 +351,17 @@ class BurstSpectra:
         return counts
 
     def log_ratios(self, counts: np.ndarray, log_model: np.ndarray, weights: np.ndarray,
-                   chunk: int = 25) -> Iterator[np.ndarray]:
+                   chunk: int = 25, threads: int | None = None) -> Iterator[np.ndarray]:
         """Weighted ``log(H_model / H_resampled)`` of the resamples ``counts`` (see
         :meth:`resample_counts`), in chunks of ``chunk`` resamples: arrays (m, n_points, n_f, 2) of
         (log-magnitude, phase wrapped to +-pi), 0 where a resample has no value.
 
         ``log_model`` (n_points, n_f) complex, ``weights`` (n_points, n_f). The resampled H is turned
         by the model's phase before its angle is taken, so the angle is the wrapped phase difference
-        itself; chunks keep the work in cache.
+        itself; chunks keep the work in cache, and run on ``threads`` threads (default: the cores, at
+        most 2).
         """
+        threads = min(2, os.cpu_count() or 1) if threads is None else int(threads)
         n_f = self.S_fx.shape[2]
         complex_den = np.iscomplexobj(self.S_ff)
         # one matmul for every sum of a chunk: numerator (re, im), then the denominator (re[, im])
@@ -365,7 +369,7 @@ class BurstSpectra:
                                ([self.S_ff.real, self.S_ff.imag] if complex_den else [self.S_ff]), axis=-1)
         cos, sin = np.cos(log_model.imag)[:, None], np.sin(log_model.imag)[:, None]
         log_abs_model, w = log_model.real[:, None], weights[:, None]
-        for start in range(0, counts.shape[1], chunk):
+        def one(start: int) -> np.ndarray:
             c = counts[:, start:start + chunk]
             sums = np.matmul(c, parts)
             a, b = sums[..., :n_f], sums[..., n_f:2 * n_f]
@@ -383,7 +387,15 @@ class BurstSpectra:
                 np.multiply(w, log_abs_model - magnitude, out=out[..., 0])
                 np.multiply(w, -np.arctan2(imag, real), out=out[..., 1])
             np.nan_to_num(out, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-            yield out.transpose(1, 0, 2, 3)
+            return out.transpose(1, 0, 2, 3)
+
+        starts = range(0, counts.shape[1], chunk)
+        if len(starts) < 2 or threads < 2:
+            yield from map(one, starts)
+            return
+        # numpy leaves the GIL in these loops: the chunks run on the idle cores too
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            yield from pool.map(one, starts)
 
 
 def _fit_lines(f: np.ndarray, band: np.ndarray, ident: ModalIdentification, max_lines: int) -> np.ndarray:
