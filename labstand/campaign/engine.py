@@ -22,12 +22,11 @@ from __future__ import annotations
 import contextlib
 import functools
 import logging
-import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
-from labstand.blas import BLAS_THREAD_VARIABLES
+from labstand.blas import BLAS_THREAD_VARIABLES, available_cores
 from labstand.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -63,14 +62,6 @@ LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
 CONNECT_TIMEOUT_S = 30.0
 DASK_MISSING = ("campaigns on Dask need dask.distributed: pip install 'labstand[campaign]' "
                 "(or run serially with --workers 1)")
-
-
-def available_cores() -> int:
-    """Cores this process may run on (its CPU affinity where the OS tells it)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
 
 
 _BLAS: dict[str, Any] = {"controller": None, "modules": -1}

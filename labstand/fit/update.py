@@ -51,7 +51,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -60,6 +59,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from labstand import progress
+from labstand.blas import available_cores
 from labstand.errors import ConfigError
 from labstand.fit import uncertainty as unc
 from labstand.fit.frf_model import FrfModel
@@ -361,7 +361,7 @@ class BurstSpectra:
         itself; chunks keep the work in cache, and run on ``threads`` threads (default: the cores, at
         most 2).
         """
-        threads = min(2, os.cpu_count() or 1) if threads is None else int(threads)
+        threads = min(2, available_cores()) if threads is None else int(threads)
         n_f = self.S_fx.shape[2]
         complex_den = np.iscomplexobj(self.S_ff)
         # one matmul for every sum of a chunk: numerator (re, im), then the denominator (re[, im])
