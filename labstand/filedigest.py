@@ -8,7 +8,8 @@ on threads (hashlib releases the GIL), so that it runs beside whatever the proce
 command line's imports (:func:`hash_archive_ahead`), or reading the first files while the later ones
 are hashed.
 
-Standard library only, on purpose: the command line calls this before it imports numpy or h5py.
+Standard library only (and labstand.blas), on purpose: the command line calls this before it imports
+numpy or h5py.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ import threading
 from collections.abc import Iterable
 from concurrent.futures import Future
 from pathlib import Path
+
+from labstand.blas import available_cores
 
 Stamp = tuple[int, int, int, int, int]
 
@@ -95,12 +98,13 @@ def remember(path: Path, digest: str) -> None:
         _digests[stamp(path)] = digest
 
 
-def hash_ahead(paths: Iterable[Path]) -> None:
+def hash_ahead(paths: Iterable[Path], *, spare_one_core: bool = False) -> None:
     """Start hashing ``paths`` into the cache on background threads, in order, and return at once.
 
     A later :func:`sha256` of one of them takes its digest or waits for it. Files that cannot be
     read are left for that call to report. The threads are daemons: a command that ends first does
-    not wait for them.
+    not wait for them. ``spare_one_core``: one thread fewer than the cores (at least one), for when
+    this thread has work of its own meanwhile.
     """
     todo: queue.SimpleQueue[Path] = queue.SimpleQueue()
     count = 0
@@ -121,7 +125,8 @@ def hash_ahead(paths: Iterable[Path]) -> None:
             except Exception:  # noqa: BLE001 - the caller's own check reports an unreadable file
                 pass
 
-    for _ in range(min(count, os.cpu_count() or 1, MAX_THREADS)):
+    cores = available_cores()
+    for _ in range(max(1, min(count, cores - 1 if spare_one_core else cores, MAX_THREADS))):
         threading.Thread(target=work, name="labstand-sha256", daemon=True).start()
 
 
@@ -135,4 +140,4 @@ def hash_archive_ahead(directory: str | os.PathLike[str]) -> None:
         files = sorted(p for block in sorted(blocks.iterdir()) if block.is_dir() for p in block.glob("*.h5"))
     except OSError:
         return
-    hash_ahead(files)
+    hash_ahead(files, spare_one_core=True)   # the caller imports meanwhile
