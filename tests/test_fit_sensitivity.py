@@ -71,7 +71,12 @@ def test_nelson_sensitivities_match_central_differences(modes):
               ModelDerivative(mass=parts.mass_patch)]
     assert derivs[0].air_mass_weights is not None
     dlam, dpsi = mode_sensitivities(model, lam, psi, derivs)
-    h = 1e-5
+    # refine_modes stops at its rounding floor, ~3e-13 |lam| (its docstring), with its own rounding at
+    # each of +-h: the difference quotient carries up to 2 x 3e-13 |lam| / (2 h) of it, which is what the
+    # last term allows (at h = 1e-5 that noise, 3e-8 |lam|, exceeded 1e-5 of mode 1's tension sensitivity
+    # on one CPU and not on another); truncation at h = 1e-4 is below 1e-8 of every sensitivity here
+    h = 1e-4
+    floor = 3e-13 * np.abs(lam) / h
     variants = [lambda e: replace(DESIGN, tension_N=DESIGN.tension_N + TENSION_STEP_N * e),
                 lambda e: replace(DESIGN, kv_damping_Pa_s=DESIGN.kv_damping_Pa_s * np.exp(e),
                                   patch=replace(DESIGN.patch, kv_damping_Pa_s=DESIGN.patch.kv_damping_Pa_s * np.exp(e))),
@@ -79,7 +84,7 @@ def test_nelson_sensitivities_match_central_differences(modes):
     for i, make in enumerate(variants):
         lp, pp, _ = refine_modes(band_model(make(h)), lam, psi)
         lm, pm, _ = refine_modes(band_model(make(-h)), lam, psi)
-        assert np.all(np.abs((lp - lm) / (2 * h) - dlam[:, i]) <= 1e-5 * np.abs(dlam[:, i]) + 1e-9 * np.abs(lam))
+        assert np.all(np.abs((lp - lm) / (2 * h) - dlam[:, i]) <= 1e-5 * np.abs(dlam[:, i]) + floor)
         fd = (pp - pm) / (2 * h)
         assert np.all(np.linalg.norm(fd - dpsi[:, :, i], axis=0) <= 1e-4 * np.linalg.norm(dpsi[:, :, i], axis=0))
 
