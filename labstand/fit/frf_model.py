@@ -41,12 +41,14 @@ O(delta/T); without offsets it is exact.
 from __future__ import annotations
 
 import logging
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from labstand.fit.parameters import ParameterVector, tension_derivative as model_tension_derivative
 from labstand.model.assembly import StripParts, air_operator, assemble_parts, basis_values
+from labstand.model.design import StripDesign
 from labstand.model.sensitivity import (BandModel, ModelDerivative, direct_frf, mode_sensitivities,
                                         refine_modes)
 from labstand.model.strip import StripModel
@@ -65,6 +67,8 @@ MESH_STEP_M = 1e-7
 EXACT_OFFSET_FRACTION = 0.005
 #: A followed mode must keep this MAC with its previous shape, else the modes are solved afresh.
 MIN_TRACKING_MAC = 0.9
+#: Assembled designs an FrfModel keeps (an evaluation and its finite-difference sides are three).
+ASSEMBLIES_KEPT = 9
 
 
 def _band_model(parts: StripParts) -> BandModel:
@@ -147,10 +151,25 @@ class FrfModel:
         self.n_kept: int | None = None
         self._modes: tuple[np.ndarray, np.ndarray] | None = None  # followed (lam, psi)
         self._last_theta: np.ndarray | None = None
+        self._assemblies: OrderedDict[StripDesign, tuple[StripParts, BandModel, np.ndarray]] = OrderedDict()
         self._last_dlam: np.ndarray | None = None
         self._last_dpsi: np.ndarray | None = None
         self.n_evaluations = 0
         self.n_mode_restarts = 0
+
+    def _assembled(self, design: StripDesign) -> tuple[StripParts, BandModel, np.ndarray]:
+        """(parts, band model, basis at the points) of a design; the last few are kept (a fit asks for the
+        same design again: modes then FRFs at one point of the search, the finite-difference sides)."""
+        hit = self._assemblies.get(design)
+        if hit is None:
+            parts = assemble_parts(design, self.n_elements)
+            hit = (parts, _band_model(parts), basis_values(parts.mesh, self.x))
+            self._assemblies[design] = hit
+            while len(self._assemblies) > ASSEMBLIES_KEPT:
+                self._assemblies.popitem(last=False)
+        else:
+            self._assemblies.move_to_end(design)
+        return hit
 
     # -- modes --------------------------------------------------------------------------------
     def _fresh_modes(self, design, model: BandModel) -> tuple[np.ndarray, np.ndarray]:
@@ -206,8 +225,8 @@ class FrfModel:
         for value in (up, down):
             th = theta.copy()
             th[k] = value
-            parts = assemble_parts(self.vec.design(th), self.n_elements)
-            sides.append((_band_model(parts), basis_values(parts.mesh, self.x)))
+            _, model, basis = self._assembled(self.vec.design(th))
+            sides.append((model, basis))
         (pu, bu), (pd, bd) = sides
         width = up - down
         air = {}
@@ -234,9 +253,7 @@ class FrfModel:
         """
         theta = np.asarray(theta, dtype=float)
         design = self.vec.design(theta)
-        parts = assemble_parts(design, self.n_elements)
-        model = _band_model(parts)
-        basis = basis_values(parts.mesh, self.x)
+        parts, model, basis = self._assembled(design)
         delta = np.zeros(self.x.size) if tension_offsets_N is None else np.asarray(tension_offsets_N, float)
         per_point = bool(np.any(delta != 0.0))
         want_T = per_point or tension_derivative
@@ -389,8 +406,7 @@ class FrfModel:
         """
         theta = np.asarray(theta, dtype=float)
         design = self.vec.design(theta)
-        parts = assemble_parts(design, self.n_elements)
-        model = _band_model(parts)
+        parts, model, _ = self._assembled(design)
         derivs = self._derivatives(design, parts, theta)
         lam, psi = self._follow_modes(design, model, theta)
         dlam, dpsi = mode_sensitivities(model, lam, psi, derivs)
@@ -402,5 +418,5 @@ class FrfModel:
         """(n_points, n_kept) complex shapes phi_i^T psi_k of the last evaluation's modes."""
         if self._modes is None:
             raise RuntimeError("evaluate the model first")
-        parts = assemble_parts(self.vec.design(self._last_theta), self.n_elements)
-        return basis_values(parts.mesh, self.x) @ self._modes[1]
+        _, _, basis = self._assembled(self.vec.design(self._last_theta))
+        return basis @ self._modes[1]
