@@ -9,8 +9,11 @@ thread each for the same reason, so N processes never oversubscribe N cores.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
+import threading
+from collections.abc import Iterator
 
 #: The BLAS/OpenMP thread counts labstand sets when the environment does not.
 BLAS_THREAD_VARIABLES: tuple[str, ...] = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
@@ -31,3 +34,24 @@ def available_cores() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):
         return max(1, os.cpu_count() or 1)
+
+
+_task = threading.local()
+
+
+def helper_threads() -> int:
+    """Threads a computation may run at once (a fit's bootstrap chunks, its burst reading, hashing):
+    the cores this process may use, or 1 inside :func:`one_core_per_task`."""
+    return getattr(_task, "threads", None) or available_cores()
+
+
+@contextlib.contextmanager
+def one_core_per_task() -> Iterator[None]:
+    """Within the block (this thread), computations use no helper threads: a campaign runs one task per
+    core, so a task's own threads would only contend with the other workers' tasks."""
+    previous = getattr(_task, "threads", None)
+    _task.threads = 1
+    try:
+        yield
+    finally:
+        _task.threads = previous

@@ -22,7 +22,7 @@ from collections.abc import Iterable
 from concurrent.futures import Future
 from pathlib import Path
 
-from labstand.blas import available_cores
+from labstand.blas import helper_threads
 
 Stamp = tuple[int, int, int, int, int]
 
@@ -104,8 +104,11 @@ def hash_ahead(paths: Iterable[Path], *, spare_one_core: bool = False) -> None:
     A later :func:`sha256` of one of them takes its digest or waits for it. Files that cannot be
     read are left for that call to report. The threads are daemons: a command that ends first does
     not wait for them. ``spare_one_core``: one thread fewer than the cores (at least one), for when
-    this thread has work of its own meanwhile.
+    this thread has work of its own meanwhile. Threads: :func:`labstand.blas.helper_threads`; with one
+    (a campaign task), the files are hashed when asked for instead.
     """
+    if helper_threads() < 2 and not spare_one_core:
+        return
     todo: queue.SimpleQueue[Path] = queue.SimpleQueue()
     count = 0
     for path in paths:
@@ -125,7 +128,7 @@ def hash_ahead(paths: Iterable[Path], *, spare_one_core: bool = False) -> None:
             except Exception:  # noqa: BLE001 - the caller's own check reports an unreadable file
                 pass
 
-    cores = available_cores()
+    cores = helper_threads()
     for _ in range(max(1, min(count, cores - 1 if spare_one_core else cores, MAX_THREADS))):
         threading.Thread(target=work, name="labstand-sha256", daemon=True).start()
 

@@ -95,3 +95,20 @@ def test_hashing_an_archive_ahead_ignores_what_is_not_one(tmp_path):
     filedigest.hash_archive_ahead(tmp_path)
     (tmp_path / "blocks").write_text("not a folder")
     filedigest.hash_archive_ahead(tmp_path)
+
+
+def test_a_campaign_task_hashes_when_asked_not_on_threads(tmp_path, monkeypatch):
+    from labstand.blas import helper_threads, one_core_per_task
+
+    path = tmp_path / "t.bin"
+    path.write_bytes(b"t" * 1000)
+
+    def no_thread(*args, **kwargs):
+        raise AssertionError("a campaign task started a hashing thread")
+
+    monkeypatch.setattr(filedigest.threading, "Thread", no_thread)
+    with one_core_per_task():
+        assert helper_threads() == 1
+        filedigest.hash_ahead([path])
+        assert filedigest.sha256(path) == hashlib.sha256(b"t" * 1000).hexdigest()
+    assert helper_threads() >= 1

@@ -86,3 +86,20 @@ def test_record_spectra_in_a_band_are_the_full_spectra_there():
     np.testing.assert_array_equal(band.f_Hz, full.f_Hz[keep])
     for name in ("S_ff", "S_xx", "S_fx"):
         np.testing.assert_allclose(getattr(band, name), getattr(full, name)[..., keep], rtol=1e-14)
+
+
+def test_inside_a_campaign_task_the_chunks_run_on_this_thread(monkeypatch):
+    import labstand.fit.update as update
+    from labstand.blas import one_core_per_task
+
+    def no_pool(*args, **kwargs):
+        raise AssertionError("a campaign task started a thread pool")
+
+    spectra = _spectra(np.random.default_rng(5), False)
+    counts = spectra.resample_counts(np.random.default_rng(0), 60)
+    log_model, weights = np.zeros((4, 9), complex), np.ones((4, 9))
+    expected = np.concatenate(list(spectra.log_ratios(counts, log_model, weights, threads=1)))
+    monkeypatch.setattr(update, "ThreadPoolExecutor", no_pool)
+    with one_core_per_task():
+        got = np.concatenate(list(spectra.log_ratios(counts, log_model, weights)))
+    np.testing.assert_array_equal(got, expected)

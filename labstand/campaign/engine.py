@@ -26,7 +26,7 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
-from labstand.blas import BLAS_THREAD_VARIABLES, available_cores
+from labstand.blas import BLAS_THREAD_VARIABLES, available_cores, one_core_per_task
 from labstand.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -85,8 +85,9 @@ def one_blas_thread() -> Iterator[None]:
 
 
 def call_pinned(func: Callable[[T], R], item: T) -> R:
-    """``func(item)`` with one BLAS thread: how every engine runs a task."""
-    with one_blas_thread():
+    """``func(item)`` with one BLAS thread and no helper threads: how every engine runs a task (one task per
+    core; the serial engine is the one-core reference the workers are measured against)."""
+    with one_blas_thread(), one_core_per_task():
         return func(item)
 
 

@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from labstand import progress
+from labstand.blas import helper_threads
 from labstand.archive import FRF_REFERENCES, ArchiveError, SessionArchive
 from labstand.archive.frames import MIN_READING_STD_N
 from labstand.errors import ConfigError, DataFormatError
@@ -263,13 +264,16 @@ def fit_archive(directory: str | os.PathLike[str], *, block: str | None = None,
         numbers = _point_numbers(frf_set)
         kept = ~np.isin(numbers, [int(v) for v in exclude_points if not isinstance(v, bool) and float(v).is_integer()])
         if kept.sum() >= 3:
-            # read and transformed on a thread while the fit runs here (h5py and numpy's FFT leave the GIL
-            # for much of it); the bootstrap at the end of the fit waits for them
-            pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="labstand-bursts")
-            future = pool.submit(_burst_spectra, archive, block, frf_set, estimator, _window(archive.plan.details),
-                                 kept, band_Hz)
-            pool.shutdown(wait=False)
-            spectra = future.result
+            args = (archive, block, frf_set, estimator, _window(archive.plan.details), kept, band_Hz)
+            if helper_threads() > 1:
+                # read and transformed on a thread while the fit runs here (numpy's FFT leaves the GIL for
+                # much of it); the bootstrap at the end of the fit waits for them
+                pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="labstand-bursts")
+                future = pool.submit(_burst_spectra, *args)
+                pool.shutdown(wait=False)
+                spectra = future.result
+            else:
+                spectra = _burst_spectra(*args)
     try:
         # undecorated: its stages tick this function's bar
         fit = fit_frf_set.__wrapped__(frf_set, free=free, band_Hz=band_Hz,  # type: ignore[attr-defined]

@@ -59,7 +59,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from labstand import progress
-from labstand.blas import available_cores
+from labstand.blas import helper_threads
 from labstand.errors import ConfigError
 from labstand.fit import uncertainty as unc
 from labstand.fit.frf_model import FrfModel
@@ -358,10 +358,10 @@ class BurstSpectra:
 
         ``log_model`` (n_points, n_f) complex, ``weights`` (n_points, n_f). The resampled H is turned
         by the model's phase before its angle is taken, so the angle is the wrapped phase difference
-        itself; chunks keep the work in cache, and run on ``threads`` threads (default: the cores, at
-        most 2).
+        itself; chunks keep the work in cache, and run on ``threads`` threads (default:
+        :func:`labstand.blas.helper_threads`, at most 2).
         """
-        threads = min(2, available_cores()) if threads is None else int(threads)
+        threads = min(2, helper_threads()) if threads is None else int(threads)
         n_f = self.S_fx.shape[2]
         complex_den = np.iscomplexobj(self.S_ff)
         # one matmul for every sum of a chunk: numerator (re, im), then the denominator (re[, im])
