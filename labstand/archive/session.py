@@ -536,7 +536,8 @@ class SessionArchive:
                                       f"({', '.join(self.plan.block_names)})")
             paths = self._point_paths(name)
             # hashed on threads while the summaries of the first files are read here
-            filedigest.hash_ahead(p for i, p in paths.items() if (name, i) in self._digests and p not in self._summaries)
+            filedigest.hash_ahead(p for i, p in paths.items()
+                                  if (name, i) in self._digests and p not in self._summaries)
             for index, path in paths.items():
                 self._summary(name, index, path)
 

@@ -41,9 +41,9 @@ from typing import Any
 import numpy as np
 
 from labstand import progress
-from labstand.blas import helper_threads
 from labstand.archive import FRF_REFERENCES, ArchiveError, SessionArchive
 from labstand.archive.frames import MIN_READING_STD_N
+from labstand.blas import helper_threads
 from labstand.errors import ConfigError, DataFormatError
 from labstand.fit.update import (DEFAULT_BAND_HZ, DEFAULT_FREE, BurstSpectra, TensionPrior, UpdateResult,
                                  fit_frfs)
