@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import enum
-import importlib.metadata
 import math
 import os
 import platform
@@ -34,6 +33,8 @@ def software_versions() -> dict[str, Any]:
         ``{'python': '3.11.7 (...)', 'implementation': 'CPython', 'distributions': {name: version or None},
         'hdf5': '1.14.x'}``
     """
+    import importlib.metadata  # here: 20 ms of imports (email, zipfile ...) that only a new archive needs
+
     distributions: dict[str, str | None] = {}
     for name in TRACKED_DISTRIBUTIONS:
         try:
