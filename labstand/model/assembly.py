@@ -94,7 +94,9 @@ def sine_projection(mesh: Mesh, n_terms: int) -> np.ndarray:
         x = ((0.5 * (a + b))[:, None] + half[:, None] * gx[None, :]).ravel()
         w = (half[:, None] * gw[None, :]).ravel()
         k = np.arange(1, n_terms + 1) * np.pi / mesh.length_m
-        G = np.asarray((basis_at(mesh, x).T @ (np.sin(np.outer(x, k)) * w[:, None])).T)
+        # dense: the sparse product costs 2.2 ms a mesh against 0.9 ms, and a fit moving the patch meets a new
+        # mesh at every finite-difference side
+        G = (np.sin(np.outer(x, k)) * w[:, None]).T @ basis_values(mesh, x)
         G.flags.writeable = False
         _SINE_CACHE[key] = G
         while len(_SINE_CACHE) > _SINE_CACHE_SIZE:
