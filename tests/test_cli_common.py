@@ -153,3 +153,40 @@ def test_commands_run_with_one_blas_thread_unless_the_environment_says_otherwise
     env["OPENBLAS_NUM_THREADS"] = "2"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert out.returncode == 0 and out.stdout.split()[-2:] == ["threads", "2"], out.stdout + out.stderr
+
+
+def test_a_reading_command_skips_the_teardown_but_loses_no_output():
+    # `labstand fit` exits with os._exit after flushing its logs and streams (cli.entry): all of both arrive
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, "-m", "labstand.cli", "fit", "--frequencies", "paper", "--json", "-v"],
+                          capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["schema"] == "labstand.fit.frequencies/1"
+    assert "INFO labstand.fit.frequencies: frequency fit on" in done.stderr
+    failed = subprocess.run([sys.executable, "-m", "labstand.cli", "report", "/no/such/archive"],
+                            capture_output=True, text=True, env=env, timeout=60)
+    assert failed.returncode == 1 and "no such file or folder" in failed.stderr
+
+
+def test_the_teardown_is_kept_while_a_thread_or_a_child_still_runs():
+    import threading
+
+    from labstand.cli import FAST_EXIT_COMMANDS, _nothing_left_running
+
+    assert {"fit", "identify", "report"} <= FAST_EXIT_COMMANDS and "run" not in FAST_EXIT_COMMANDS
+    before = _nothing_left_running()  # other tests of this process may have left threads of their own
+    release = threading.Event()
+    worker = threading.Thread(target=release.wait)
+    worker.start()
+    try:
+        assert not _nothing_left_running()
+    finally:
+        release.set()
+        worker.join()
+    stay = threading.Event()
+    daemon = threading.Thread(target=stay.wait, daemon=True)   # a daemon is no reason to keep the teardown
+    daemon.start()
+    try:
+        assert _nothing_left_running() == before
+    finally:
+        stay.set()
