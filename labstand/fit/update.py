@@ -369,6 +369,7 @@ class BurstSpectra:
                                ([self.S_ff.real, self.S_ff.imag] if complex_den else [self.S_ff]), axis=-1)
         cos, sin = np.cos(log_model.imag)[:, None], np.sin(log_model.imag)[:, None]
         log_abs_model, w = log_model.real[:, None], weights[:, None]
+
         def one(start: int) -> np.ndarray:
             c = counts[:, start:start + chunk]
             sums = np.matmul(c, parts)
